@@ -1,0 +1,1 @@
+"""The constrained, prioritized whole-body controller (no I/O, no UI)."""

@@ -1,0 +1,1 @@
+"""CAN: CiA 402 master for the real amplifiers, MuJoCo stand-in drives, bus topology."""

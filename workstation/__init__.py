@@ -1,0 +1,1 @@
+"""The operator workstation: CLI, scenarios and (later) the viser web UI."""
