@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from models.paths import MJCF_DIR, ROBOT_FILES, scene_file
 from models.errors import ModelError, ParameterError, UnknownSceneError
+from models.paths import MJCF_DIR, ROBOT_FILES, scene_file
 from models.terrain import TERRAINS, Terrain
 
 SCENE_NAMES: tuple[str, ...] = tuple(TERRAINS)

@@ -112,6 +112,8 @@ class Parameters:
     hand_site: tuple[float, float, float]  # m, in the palm frame
     timestep: float  # s
     integrator: str
+    cone: str
+    noslip_iterations: int
     source: Path
 
 
@@ -154,9 +156,7 @@ def _inertia(raw: tuple[float, ...], where: str) -> tuple[tuple[float, ...], boo
     eig = np.linalg.eigvalsh(tensor)
     # A physical body's principal moments obey the triangle inequality.
     if eig[0] <= 0 or eig[0] + eig[1] < eig[2] * (1 - 1e-9):
-        raise ParameterError(
-            f"{where}.inertia", raw, "positive principal moments with A + B >= C"
-        )
+        raise ParameterError(f"{where}.inertia", raw, "positive principal moments with A + B >= C")
     return raw, False
 
 
@@ -227,21 +227,19 @@ def load_parameters(path: Path | str = DEFAULT_PARAMETERS) -> Parameters:
         imu_z=float(_get(ch, "imu_z", "chassis")),
     )
     if base.chassis_center_z - base.chassis_half_height <= -base.wheel_radius:
-        raise ParameterError(
-            "chassis.center_z", base.chassis_center_z, "a chassis bottom above the ground"
-        )
+        raise ParameterError("chassis.center_z", base.chassis_center_z, "a chassis bottom above the ground")
 
     torso_t = _get(raw, "torso", "")
-    torso = tuple(
-        _link(n, _get(torso_t, n, "torso"), f"torso.{n}", jointed=True)
-        for n in ("waist", "hip", "thorax")
-    )
+    torso = tuple(_link(n, _get(torso_t, n, "torso"), f"torso.{n}", jointed=True) for n in ("waist", "hip", "thorax"))
     arm_t = _get(raw, "right_arm", "")
     arm_names = ("j0", "j1", "j2", "j3_elbow", "j4", "j5", "j6")
-    arm = tuple(
-        _link(f"arm_j{i}", _get(arm_t, n, "right_arm"), f"right_arm.{n}", jointed=True)
-        for i, n in enumerate(arm_names)
-    ) + (_link("palm", _get(arm_t, "palm", "right_arm"), "right_arm.palm", jointed=False),)
+    arm = (
+        *(
+            _link(f"arm_j{i}", _get(arm_t, n, "right_arm"), f"right_arm.{n}", jointed=True)
+            for i, n in enumerate(arm_names)
+        ),
+        _link("palm", _get(arm_t, "palm", "right_arm"), "right_arm.palm", jointed=False),
+    )
     head_t = _get(raw, "head", "")
     head = tuple(_link(n, t, f"head.{n}", jointed=False) for n, t in head_t.items())
 
@@ -282,6 +280,10 @@ def load_parameters(path: Path | str = DEFAULT_PARAMETERS) -> Parameters:
     integrator = str(_get(s, "integrator", "simulation"))
     if integrator not in ("Euler", "implicit", "implicitfast", "RK4"):
         raise ParameterError("simulation.integrator", integrator, "Euler, implicit, implicitfast, RK4")
+    cone = str(_get(s, "cone", "simulation"))
+    if cone not in ("pyramidal", "elliptic"):
+        raise ParameterError("simulation.cone", cone, "pyramidal or elliptic")
+    noslip = int(_nonneg(s, "noslip_iterations", "simulation"))
     for key, ref in (("solref", contact.solref), ("wire_solref", contact.wire_solref)):
         # MuJoCo needs a time constant of at least two steps to stay stable.
         if ref[0] < 2 * timestep:
@@ -297,5 +299,7 @@ def load_parameters(path: Path | str = DEFAULT_PARAMETERS) -> Parameters:
         hand_site=_vector(_get(raw, "sites", ""), "hand", "sites", 3),  # type: ignore[arg-type]
         timestep=timestep,
         integrator=integrator,
+        cone=cone,
+        noslip_iterations=noslip,
         source=path,
     )

@@ -8,9 +8,11 @@ front wheel `approach` metres before the foot of the ramp.
 
 from __future__ import annotations
 
+import itertools
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -19,14 +21,20 @@ from models.mjcf_builder import _sub, fmt
 
 @dataclass(frozen=True)
 class Terrain:
-    """A scene's ground. slope: rad (0 for flat); lengths in m."""
+    """A scene's ground, uniform in y. slope: rad (0 for flat); lengths in m.
+
+    The ramp's foot and crest are rounded with radius `edge_radius`, as a chain
+    of 1-degree facets: a sharp crest would need an infinite pitch acceleration
+    of the base to keep the front wheel down, so every robot would hop over it.
+    """
 
     name: str
     slope: float = 0.0
-    ramp_start_x: float = 1.24  # foot of the ramp (front wheel at 0.24 m: 1 m before it)
-    ramp_length: float = 2.0  # along the slope
+    ramp_start_x: float = 1.24  # where the floor and the ramp plane meet (front wheel 1 m before it)
+    ramp_length: float = 2.0  # along the slope, between the two plane intersections
     platform_length: float = 3.0
     width: float = 4.0
+    edge_radius: float = 1.0
 
     @property
     def has_ramp(self) -> bool:
@@ -34,23 +42,61 @@ class Terrain:
 
     @property
     def ramp_end_x(self) -> float:
+        """x of the crest, where the ramp plane meets the platform plane."""
         return self.ramp_start_x + self.ramp_length * math.cos(self.slope)
 
     @property
     def platform_height(self) -> float:
         return self.ramp_length * math.sin(self.slope)
 
+    @cached_property
+    def profile(self) -> np.ndarray:
+        """Ground polyline (k, 2) of (x, z) points from the foot's start to the platform's end."""
+        if not self.has_ramp:
+            return np.array([[-20.0, 0.0], [20.0, 0.0]])
+        theta = self.slope
+        tangent = self.edge_radius * math.tan(theta / 2)
+        n = max(1, math.ceil(math.degrees(theta)))
+        up = np.array([math.cos(theta), math.sin(theta)])
+        foot = np.array([self.ramp_start_x, 0.0])
+        crest = np.array([self.ramp_end_x, self.platform_height])
+        points = [np.array([foot[0] - tangent, 0.0])]
+        # Foot: a concave arc centred above the floor; crest: a convex arc centred below.
+        centre = foot + np.array([-tangent, self.edge_radius])
+        points += [
+            centre + self.edge_radius * np.array([math.sin(a), -math.cos(a)]) for a in np.linspace(0, theta, n + 1)[1:]
+        ]
+        centre = crest - tangent * up + self.edge_radius * np.array([math.sin(theta), -math.cos(theta)])
+        points += [
+            centre + self.edge_radius * np.array([-math.sin(a), math.cos(a)]) for a in np.linspace(theta, 0, n + 1)
+        ]
+        points.append(crest + np.array([self.platform_length, 0.0]))
+        return np.array(points)
+
     def height(self, x: float) -> float:
-        """Ground height (m) at world x (the terrain is uniform in y)."""
-        if not self.has_ramp or x <= self.ramp_start_x:
-            return 0.0
-        return min((x - self.ramp_start_x) * math.tan(self.slope), self.platform_height)
+        """Ground height (m) at world x."""
+        p = self.profile
+        return float(np.interp(x, p[:, 0], p[:, 1], left=0.0, right=p[-1, 1]))
 
     def normal(self, x: float) -> np.ndarray:
-        """Upward unit ground normal (3,) at world x (on the ramp's edges: the lower face's)."""
-        if self.has_ramp and self.ramp_start_x < x < self.ramp_end_x:
-            return np.array([-math.sin(self.slope), 0.0, math.cos(self.slope)])
-        return np.array([0.0, 0.0, 1.0])
+        """Upward unit ground normal (3,) at world x."""
+        p = self.profile
+        k = int(np.clip(np.searchsorted(p[:, 0], x) - 1, 0, len(p) - 2))
+        if not p[0, 0] <= x <= p[-1, 0]:
+            return np.array([0.0, 0.0, 1.0])
+        dx, dz = p[k + 1] - p[k]
+        return np.array([-dz, 0.0, dx]) / math.hypot(dx, dz)
+
+    def base_pose(self, x: float, wheel_radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Base position (3,) m and orientation (w, x, y, z) standing at world x, facing +x.
+
+        The base origin lies in the wheel-axle plane, one wheel radius along the
+        ground normal above the ground (the base is aligned with the normal).
+        """
+        n = self.normal(x)
+        pitch = math.atan2(-n[0], n[2])  # a ramp rising toward +x turns the base about -y
+        position = np.array([x, 0.0, self.height(x)]) + wheel_radius * n
+        return position, np.array([math.cos(pitch / 2), 0.0, -math.sin(pitch / 2), 0.0])
 
 
 TERRAINS = {
@@ -82,15 +128,24 @@ def build_scene(robot_file: str, terrain: Terrain, friction: float) -> ET.Elemen
     ground = {"contype": "0", "conaffinity": "1", "condim": "3", "friction": fmt(friction, 0.005, 0.0001)}
     _sub(world, "geom", name="floor", type="plane", size="20 20 0.05", material="floor", **ground)
     if terrain.has_ramp:
-        s, c = math.sin(terrain.slope), math.cos(terrain.slope)
-        t = 0.1  # ramp slab thickness
-        top_mid = np.array([terrain.ramp_start_x + terrain.ramp_length * c / 2, 0, terrain.ramp_length * s / 2])
-        center = top_mid - (t / 2) * np.array([-s, 0, c])
-        # A rotation about -y by the slope tilts +x upward.
-        quat = (math.cos(terrain.slope / 2), 0.0, -math.sin(terrain.slope / 2), 0.0)
-        _sub(world, "geom", name="ramp", type="box", size=fmt(terrain.ramp_length / 2, terrain.width / 2, t / 2),
-             pos=fmt(*center), quat=fmt(*quat), material="ramp", **ground)  # fmt: skip
-        h = terrain.platform_height
-        _sub(world, "geom", name="platform", type="box", size=fmt(terrain.platform_length / 2, terrain.width / 2, h / 2),
-             pos=fmt(terrain.ramp_end_x + terrain.platform_length / 2, 0, h / 2), material="ramp", **ground)  # fmt: skip
+        _add_ramp(world, terrain, ground)
     return root
+
+
+def _add_ramp(world: ET.Element, terrain: Terrain, ground: dict[str, str]) -> None:
+    """One box under each profile segment; the last (the platform) reaches down to the floor."""
+    points = terrain.profile
+    t = 0.1  # slab thickness under the ramp's facets
+    for k, (a, b) in enumerate(itertools.pairwise(points)):
+        last = k == len(points) - 2
+        dx, dz = b - a
+        length = math.hypot(dx, dz)
+        angle = math.atan2(dz, dx)
+        thickness = b[1] if last else t
+        normal = np.array([-dz, dx]) / length
+        centre = (a + b) / 2 - normal * thickness / 2
+        # A rotation about -y by `angle` tilts +x upward.
+        quat = (math.cos(angle / 2), 0.0, -math.sin(angle / 2), 0.0)
+        _sub(world, "geom", name="platform" if last else f"ramp_{k}", type="box",
+             size=fmt(length / 2, terrain.width / 2, thickness / 2), pos=fmt(centre[0], 0, centre[1]),
+             quat=fmt(*quat), material="ramp", **ground)  # fmt: skip

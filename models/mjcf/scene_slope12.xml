@@ -15,7 +15,33 @@
   <worldbody>
     <light pos="0 0 4" dir="0 0.2 -1" directional="true" diffuse="0.5 0.5 0.5" />
     <geom name="floor" type="plane" size="20 20 0.05" material="floor" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
-    <geom name="ramp" type="box" size="1 2 0.05" pos="2.22854318527 0 0.159004310781" quat="0.994521895368 0 -0.104528463268 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
-    <geom name="platform" type="box" size="1.5 2 0.207911690818" pos="4.69629520147 0 0.207911690818" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_0" type="box" size="0.00805527866139 2 0.05" pos="1.14335354598 0 -0.0499334902715" quat="0.999991888896 0 -0.00402767199956 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_1" type="box" size="0.00805527866139 2 0.05" pos="1.16026691326 0 -0.049660979974" quat="0.999927000856 0 -0.0120827546488 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_2" type="box" size="0.00805527866139 2 0.05" pos="1.17717369545 0 -0.049116030109" quat="0.999797228985 0 -0.0201370532654 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_3" type="box" size="0.00805527866139 2 0.05" pos="1.1940695044 0 -0.0482987821184" quat="0.999602581705 0 -0.0281900452175 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_4" type="box" size="0.00805527866139 2 0.05" pos="1.21094995481 0 -0.0472094481189" quat="0.999343071645 0 -0.036241207958 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_5" type="box" size="0.00805527866139 2 0.05" pos="1.22781066535 0 -0.0458483108471" quat="0.999018715646 0 -0.0442900190584 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_6" type="box" size="0.00805527866139 2 0.05" pos="1.24464725981 0 -0.0442157235864" quat="0.998629534755 0 -0.0523359562429 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_7" type="box" size="0.00805527866139 2 0.05" pos="1.26145536828 0 -0.0423121100748" quat="0.998175554223 0 -0.0603784974223 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_8" type="box" size="0.00805527866139 2 0.05" pos="1.27823062819 0 -0.0401379643954" quat="0.997656803511 0 -0.0684171207275 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_9" type="box" size="0.00805527866139 2 0.05" pos="1.29496868552 0 -0.0376938508478" quat="0.997073316278 0 -0.0764513045437 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_10" type="box" size="0.00805527866139 2 0.05" pos="1.31166519593 0 -0.0349804038018" quat="0.996425130387 0 -0.0844805275444 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_11" type="box" size="0.00805527866139 2 0.05" pos="1.32831582581 0 -0.0319983275328" quat="0.995712287896 0 -0.0925042687247 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_12" type="box" size="0.00805527866139 2 0.05" pos="1.34491625351 0 -0.0287483960387" quat="0.994934835063 0 -0.100522007436 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_13" type="box" size="0.894895764734 2 0.05" pos="2.22854318527 0 0.159004310781" quat="0.994521895368 0 -0.104528463268 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_14" type="box" size="0.00805527866139 2 0.05" pos="3.11138151734 0 0.34659271247" quat="0.994934835063 0 -0.100522007436 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_15" type="box" size="0.00805527866139 2 0.05" pos="3.12640090307 0 0.349533117115" quat="0.995712287896 0 -0.0925042687247 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_16" type="box" size="0.00805527866139 2 0.05" pos="3.14146570968 0 0.352231177344" quat="0.996425130387 0 -0.0844805275444 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_17" type="box" size="0.00805527866139 2 0.05" pos="3.1565720271 0 0.354686192877" quat="0.997073316278 0 -0.0764513045437 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_18" type="box" size="0.00805527866139 2 0.05" pos="3.17171593448 0 0.356897526513" quat="0.997656803511 0 -0.0684171207275 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_19" type="box" size="0.00805527866139 2 0.05" pos="3.18689350122 0 0.358864604301" quat="0.998175554223 0 -0.0603784974223 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_20" type="box" size="0.00805527866139 2 0.05" pos="3.20210078798 0 0.360586915685" quat="0.998629534755 0 -0.0523359562429 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_21" type="box" size="0.00805527866139 2 0.05" pos="3.21733384771 0 0.36206401364" quat="0.999018715646 0 -0.0442900190584 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_22" type="box" size="0.00805527866139 2 0.05" pos="3.23258872667 0 0.363295514785" quat="0.999343071645 0 -0.036241207958 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_23" type="box" size="0.00805527866139 2 0.05" pos="3.24786146546 0 0.364281099484" quat="0.999602581705 0 -0.0281900452175 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_24" type="box" size="0.00805527866139 2 0.05" pos="3.26314810003 0 0.365020511927" quat="0.999797228985 0 -0.0201370532654 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_25" type="box" size="0.00805527866139 2 0.05" pos="3.27844466273 0 0.365513560202" quat="0.999927000856 0 -0.0120827546488 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_26" type="box" size="0.00805527866139 2 0.05" pos="3.29374718335 0 0.365760116335" quat="0.999991888896 0 -0.00402767199956 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="platform" type="box" size="1.44744788237 2 0.207911690818" pos="4.7488473191 0 0.207911690818" quat="1 0 -1.91755267694e-17 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
   </worldbody>
 </mujoco>

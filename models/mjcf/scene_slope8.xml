@@ -15,7 +15,23 @@
   <worldbody>
     <light pos="0 0 4" dir="0 0.2 -1" directional="true" diffuse="0.5 0.5 0.5" />
     <geom name="floor" type="plane" size="20 20 0.05" material="floor" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
-    <geom name="ramp" type="box" size="1 2 0.05" pos="2.23722672379 0 0.089659697523" quat="0.99756405026 0 -0.0697564737441 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
-    <geom name="platform" type="box" size="1.5 2 0.13917310096" pos="4.72053613748 0 0.13917310096" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_0" type="box" size="0.00872653549837 2 0.05" pos="1.17923571805 0 -0.0499219437314" quat="0.999990480721 0 -0.00436330928475 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_1" type="box" size="0.00872653549837 2 0.05" pos="1.19755798704 0 -0.0496021273365" quat="0.999914327574 0 -0.0130895955713 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_2" type="box" size="0.00872653549837 2 0.05" pos="1.2158718839 0 -0.0489625919659" quat="0.99976202708 0 -0.0218148850346 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_3" type="box" size="0.00872653549837 2 0.05" pos="1.23417183003 0 -0.0480035324283" quat="0.999533590837 0 -0.0305385132098 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_4" type="box" size="0.00872653549837 2 0.05" pos="1.25245225109 0 -0.0467252408624" quat="0.999229036241 0 -0.0392598157591 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_5" type="box" size="0.00872653549837 2 0.05" pos="1.27070757869 0 -0.0451281066484" quat="0.998848386485 0 -0.0479781285213 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_6" type="box" size="0.00872653549837 2 0.05" pos="1.28893225208 0 -0.0432126162886" quat="0.998391670557 0 -0.0566927875634 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_7" type="box" size="0.00872653549837 2 0.05" pos="1.30712071985 0 -0.0409793532601" quat="0.997858923239 0 -0.0654031292301 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_8" type="box" size="0.930073188056 2 0.05" pos="2.23722672379 0 0.089659697523" quat="0.99756405026 0 -0.0697564737441 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_9" type="box" size="0.00872653549837 2 0.05" pos="3.16646803686 0 0.220181069043" quat="0.997858923239 0 -0.0654031292301 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_10" type="box" size="0.00872653549837 2 0.05" pos="3.18292420678 0 0.222201632641" quat="0.998391670557 0 -0.0566927875634 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_11" type="box" size="0.00872653549837 2 0.05" pos="3.19941313405 0 0.223934688732" quat="0.998848386485 0 -0.0479781285213 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_12" type="box" size="0.00872653549837 2 0.05" pos="3.21592979597 0 0.225379709409" quat="0.999229036241 0 -0.0392598157591 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_13" type="box" size="0.00872653549837 2 0.05" pos="3.23246916141 0 0.226536254506" quat="0.999533590837 0 -0.0305385132098 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_14" type="box" size="0.00872653549837 2 0.05" pos="3.24902619232 0 0.227403971728" quat="0.99976202708 0 -0.0218148850346 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_15" type="box" size="0.00872653549837 2 0.05" pos="3.26559584527 0 0.227982596759" quat="0.999914327574 0 -0.0130895955713 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="ramp_16" type="box" size="0.00872653549837 2 0.05" pos="3.28217307298 0 0.228271953345" quat="0.999990480721 0 -0.00436330928475 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
+    <geom name="platform" type="box" size="1.46503659403 2 0.13917310096" pos="4.75549954345 0 0.13917310096" quat="1 0 -9.47265608544e-18 0" material="ramp" contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001" />
   </worldbody>
 </mujoco>

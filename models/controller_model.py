@@ -1,0 +1,113 @@
+"""The controller's model: Pinocchio, built from the rigid-wheel MJCF.
+
+Pinocchio reads the same generated source as MuJoCo (rollers folded into the
+wheels). It does not import MJCF equalities, so the hip-thorax wire is not in
+this model: the controller adds J_biart itself. Joint names follow DESIGN.md
+section 3; frames `hand` and `imu` come from the MJCF sites.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from models.errors import ModelError
+from models.mjcf_builder import ACTUATED_JOINTS, WHEEL_JOINTS
+from models.parameters import DEFAULT_PARAMETERS, load_parameters
+from models.paths import MJCF_DIR, ROBOT_FILES
+
+
+@dataclass(frozen=True)
+class Wheel:
+    """An omni wheel as the rolling constraint sees it.
+
+    joint_id: Pinocchio joint index; v_index: its velocity index.
+    center: (3,) m, wheel centre in the joint frame (the joint origin, zeros).
+    axle: (3,) unit axle in the joint frame; positive spin is about +axle.
+    radius: m, rolling radius.
+    """
+
+    name: str
+    joint_id: int
+    v_index: int
+    center: np.ndarray
+    axle: np.ndarray
+    radius: float
+
+
+@dataclass(frozen=True)
+class ControllerModel:
+    """Pinocchio model of Dreamer with the indices the controller needs.
+
+    nq = 20, nv = 19: free flyer (7 / 6), wheels (3), waist, hip, thorax, arm (7).
+    actuated_v: (12,) velocity indices in ACTUATED_JOINTS order.
+    torque_limits: (12,) N m, the drives' limits in the same order.
+    """
+
+    model: pin.Model
+    wheels: tuple[Wheel, ...]
+    hand_frame: int
+    imu_frame: int
+    actuated_joints: tuple[str, ...]
+    actuated_v: np.ndarray
+    hip_v: int
+    thorax_v: int
+    torque_limits: np.ndarray
+    source: Path
+
+    def v_index(self, joint: str) -> int:
+        return int(self.model.idx_vs[self.model.getJointId(joint)])
+
+    def q_index(self, joint: str) -> int:
+        return int(self.model.idx_qs[self.model.getJointId(joint)])
+
+    def neutral(self) -> np.ndarray:
+        """Home configuration q (20,): base at the origin on the floor, elbow at 90 degrees."""
+        q = pin.neutral(self.model)
+        q[2] = self.wheels[0].radius
+        q[self.q_index("arm_j3")] = np.pi / 2
+        return q
+
+
+def build_controller_model(source: Path | None = None, parameters: Path = DEFAULT_PARAMETERS) -> ControllerModel:
+    """Load the rigid-wheel MJCF into Pinocchio and collect the controller's indices."""
+    source = source or MJCF_DIR / ROBOT_FILES["rigid"]
+    if not source.exists():
+        raise ModelError(f"controller model source {source} is missing: run `python -m models.build`")
+    model = pin.buildModelFromMJCF(str(source))
+    names = list(model.names)
+    expected = ["universe", "root", *WHEEL_JOINTS, "waist", "hip", "thorax", *ACTUATED_JOINTS[5:]]
+    if names != expected:
+        raise ModelError(f"controller model joints {names}: expected {expected}")
+    p = load_parameters(parameters)
+    wheels = tuple(
+        Wheel(
+            name=name,
+            joint_id=model.getJointId(name),
+            v_index=int(model.idx_vs[model.getJointId(name)]),
+            center=np.zeros(3),
+            axle=np.array([0.0, 0.0, 1.0]),  # the builder puts each wheel's axle on its joint z
+            radius=p.base.wheel_radius,
+        )
+        for name in WHEEL_JOINTS
+    )
+    limits = {f"wheel_{i + 1}": p.base.wheel_torque_limit for i in range(p.base.wheel_count)}
+    limits |= {link.name: link.effort for link in p.torso + p.arm if link.axis is not None}
+    for frame in ("hand", "imu"):
+        if not model.existFrame(frame):
+            raise ModelError(f"controller model has no frame {frame!r}")
+    return ControllerModel(
+        model=model,
+        wheels=wheels,
+        hand_frame=model.getFrameId("hand"),
+        imu_frame=model.getFrameId("imu"),
+        actuated_joints=ACTUATED_JOINTS,
+        actuated_v=np.array([model.idx_vs[model.getJointId(j)] for j in ACTUATED_JOINTS]),
+        hip_v=int(model.idx_vs[model.getJointId("hip")]),
+        thorax_v=int(model.idx_vs[model.getJointId("thorax")]),
+        torque_limits=np.array([limits[j] for j in ACTUATED_JOINTS]),
+        source=source,
+    )

@@ -1,0 +1,34 @@
+"""Shared fixtures: the generated models, compiled once per session."""
+
+from __future__ import annotations
+
+import mujoco
+import pytest
+
+import models
+from models.controller_model import ControllerModel, build_controller_model
+from models.state_conversion import StateMap
+
+
+@pytest.fixture(scope="session")
+def controller_model() -> ControllerModel:
+    return build_controller_model()
+
+
+@pytest.fixture(scope="session")
+def rigid_mj() -> mujoco.MjModel:
+    return mujoco.MjModel.from_xml_path(str(models.robot_path("rigid")))
+
+
+@pytest.fixture(scope="session")
+def rigid_map(rigid_mj, controller_model) -> StateMap:
+    return StateMap(rigid_mj, controller_model.model)
+
+
+def load_scene(name: str) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """A fresh scene at its home keyframe."""
+    model = mujoco.MjModel.from_xml_path(str(models.scene_path(name)))
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    mujoco.mj_forward(model, data)
+    return model, data

@@ -1,0 +1,120 @@
+"""The generated MJCF is fresh, every scene loads, and bad parameters are refused by name."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+import models
+from models.build import generated_files
+from models.errors import ParameterError, UnknownSceneError
+from models.mjcf_builder import folded_wheel_inertia, roller_layouts
+from models.parameters import DEFAULT_PARAMETERS, load_parameters
+from models.paths import MJCF_DIR
+
+
+def test_committed_mjcf_matches_the_parameters():
+    for name, text in generated_files().items():
+        path = MJCF_DIR / name
+        assert path.exists() and path.read_text() == text, f"{name} is stale: run `python -m models.build`"
+
+
+@pytest.mark.parametrize("name", models.SCENE_NAMES)
+def test_every_scene_loads_with_the_robot_on_the_ground(name):
+    model = mujoco.MjModel.from_xml_path(str(models.scene_path(name)))
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    for _ in range(200):
+        mujoco.mj_step(model, data)
+    assert model.nu == 12 and [model.actuator(i).name for i in range(12)] == list(models.mjcf_builder.ACTUATED_JOINTS)
+    assert data.qpos[2] == pytest.approx(load_parameters().base.wheel_radius, abs=2e-3)
+    for sensor in ("imu_quat", "imu_gyro", "imu_accel"):
+        assert model.sensor(sensor).id >= 0
+
+
+def test_scene_names_and_unknown_scene():
+    assert set(models.SCENE_NAMES) == {"flat", "slope8", "slope12"}
+    with pytest.raises(UnknownSceneError, match=r"slope9.*flat, slope8, slope12"):
+        models.scene_path("slope9")
+
+
+@pytest.mark.parametrize("name,degrees", [("slope8", 8.0), ("slope12", 12.0)])
+def test_ramp_geometry(name, degrees):
+    terrain = models.terrain(name)
+    assert terrain.ramp_length >= 1.5
+    assert terrain.ramp_start_x == pytest.approx(1.0 + load_parameters().base.wheel_center_radius)
+    mid = (terrain.ramp_start_x + terrain.ramp_end_x) / 2
+    assert terrain.normal(mid) @ np.array([0, 0, 1]) == pytest.approx(math.cos(math.radians(degrees)))
+    assert terrain.height(terrain.ramp_end_x + 1.0) == pytest.approx(
+        terrain.ramp_length * math.sin(math.radians(degrees))
+    )
+    # The simulated ground is where the profile says: drop a probe ray on it.
+    model = mujoco.MjModel.from_xml_path(str(models.scene_path(name)))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    for x in np.linspace(0.0, terrain.ramp_end_x + 2.0, 40):
+        geom = np.array([-1], dtype=np.int32)
+        dist = mujoco.mj_ray(model, data, np.array([x, 1.0, 5.0]), np.array([0, 0, -1.0]), None, 1, -1, geom)
+        assert 5.0 - dist == pytest.approx(terrain.height(x), abs=1e-6)
+
+
+def test_rollers_fold_into_the_wheel_exactly():
+    p = load_parameters()
+    mass, com, inertia = folded_wheel_inertia(p)
+    assert mass == pytest.approx(p.base.wheel_mass)
+    assert np.allclose(com, 0.0, atol=1e-12)  # a symmetric double row
+    assert len(roller_layouts(p)) == 12
+    # Axisymmetric about the axle (z): the 6-fold rows make the planar part isotropic.
+    assert inertia[0, 0] == pytest.approx(inertia[1, 1], rel=1e-12)
+
+
+def write_variant(tmp_path: Path, old: str, new: str) -> Path:
+    text = DEFAULT_PARAMETERS.read_text()
+    assert old in text
+    path = tmp_path / "p.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize(
+    "old,new,key",
+    [
+        ("wheel_radius = 0.10", "wheel_radius = -0.10", "base.wheel_radius"),
+        ("wheel_count = 3", "wheel_count = 4", "base.wheel_count"),
+        ("mass = 4.411", "mass = 0.0", "torso.waist.mass"),
+        ("axis = [0, 0, 1], lower = -2.0944", "axis = [0, 0, 2], lower = -2.0944", "torso.waist.axis"),
+        ("lower = -2.0944, upper = 2.0944", "lower = 2.0944, upper = -2.0944", "torso.waist.lower/upper"),
+        (
+            "inertia = [0.026360, 0.0134266, 0.0229879",
+            "inertia = [0.026360, 0.0134266, 0.0829879",
+            "torso.waist.inertia",
+        ),
+        ("timestep = 0.001", "timestep = 0.01", "contact.solref"),
+        ('cone = "elliptic"', 'cone = "round"', "simulation.cone"),
+        ("radius = 0.02 ", "radius = 0.2 ", "rollers.radius"),
+    ],
+)
+def test_bad_parameters_name_the_value_and_range(tmp_path, old, new, key):
+    with pytest.raises(ParameterError) as info:
+        load_parameters(write_variant(tmp_path, old, new))
+    assert info.value.key == key
+    assert "expected" in str(info.value)
+
+
+def test_unreadable_parameters_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[base\nwheel_count = ")
+    with pytest.raises(ParameterError, match="readable TOML"):
+        load_parameters(bad)
+
+
+def test_inertia_gaps_are_filled_and_labelled():
+    p = load_parameters()
+    filled = {link.name for link in p.arm + p.head if link.inertia_filled}
+    assert filled == {"arm_j5", "arm_j6", "neck_pan"}
+    text = (MJCF_DIR / "dreamer.xml").read_text()
+    assert "ASSUMPTION" in text
