@@ -283,7 +283,7 @@ def build_robot(p: Parameters, variant: WheelVariant) -> ET.Element:
     _sub(vis, "geom", contype="0", conaffinity="0", group="1", density="0")
     roller = _sub(defaults, "default", class_="roller")
     # Rollers collide with the terrain only (conaffinity 0: not with each other).
-    _sub(roller, "geom", contype="1", conaffinity="0", condim="3", group="3",
+    _sub(roller, "geom", contype="1", conaffinity="0", condim="3", group="0",
          friction=fmt(p.contact.friction, 0.005, 0.0001), solref=fmt(*p.contact.solref), material="roller")  # fmt: skip
     asset = _sub(root, "asset")
     for name, rgba in _MATERIALS.items():

@@ -7,7 +7,7 @@
       <geom contype="0" conaffinity="0" group="1" density="0" />
     </default>
     <default class="roller">
-      <geom contype="1" conaffinity="0" condim="3" group="3" friction="1 0.005 0.0001" solref="0.005 1" material="roller" />
+      <geom contype="1" conaffinity="0" condim="3" group="0" friction="1 0.005 0.0001" solref="0.005 1" material="roller" />
     </default>
   </default>
   <asset>
