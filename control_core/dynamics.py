@@ -1,0 +1,123 @@
+"""Kinematics and dynamics of the controller model at one state, computed once per tick.
+
+Two phases, because the estimator needs the constraint terms (positions only)
+to reconstruct the velocity before anything velocity-dependent is computed:
+`set_configuration(q)` then `set_velocity(v)`.
+
+All Jacobians are (rows, nv) in Pinocchio's velocity coordinates; frame
+quantities are LOCAL_WORLD_ALIGNED (origin at the point, axes of the world).
+"Drift" means the classical acceleration at zero joint acceleration: J_dot v.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from models.controller_model import ControllerModel
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class RobotDynamics:
+    """Preallocated Pinocchio workspace for one controller model."""
+
+    def __init__(self, cm: ControllerModel) -> None:
+        self.cm = cm
+        self.model = cm.model
+        self.data = cm.model.createData()
+        self.nv = cm.model.nv
+        self._zero_a = np.zeros(self.nv)
+        self._root_frame = self.model.getFrameId("root")
+        self._wheel_frames = [self.model.getFrameId(w.name) for w in cm.wheels]
+        self.q = pin.neutral(self.model)
+        self.v = np.zeros(self.nv)
+        self.mass_matrix = np.zeros((self.nv, self.nv))  # A (nv, nv), kg / kg m^2
+        self.mass_inverse = np.zeros((self.nv, self.nv))
+        self.bias = np.zeros(self.nv)  # b + g (nv,), N / N m
+
+    # -- phase 1: positions ------------------------------------------------
+    def set_configuration(self, q: np.ndarray) -> None:
+        """Kinematics, Jacobians, A(q) and its inverse at q (20,)."""
+        m, d = self.model, self.data
+        self.q = q
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacements(m, d)
+        pin.jacobianCenterOfMass(m, d, False)
+        pin.crba(m, d, q)
+        upper = np.triu(d.M)
+        self.mass_matrix = upper + np.triu(upper, 1).T
+        pin.computeMinverse(m, d, q)
+        upper = np.triu(d.Minv)
+        self.mass_inverse = upper + np.triu(upper, 1).T
+
+    def base_rotation(self) -> np.ndarray:
+        """World rotation (3, 3) of the base."""
+        return self.data.oMf[self._root_frame].rotation
+
+    def base_position(self) -> np.ndarray:
+        return self.data.oMf[self._root_frame].translation
+
+    def frame_position(self, frame: int) -> np.ndarray:
+        return self.data.oMf[frame].translation
+
+    def frame_jacobian(self, frame: int) -> np.ndarray:
+        """(6, nv): linear rows then angular rows, at the frame origin, world axes."""
+        return pin.getFrameJacobian(self.model, self.data, frame, LWA)
+
+    def base_jacobian(self) -> np.ndarray:
+        return self.frame_jacobian(self._root_frame)
+
+    def wheel_jacobian(self, i: int) -> np.ndarray:
+        return self.frame_jacobian(self._wheel_frames[i])
+
+    def wheel_center(self, i: int) -> np.ndarray:
+        return self.data.oMf[self._wheel_frames[i]].translation
+
+    def wheel_axle(self, i: int) -> np.ndarray:
+        """Unit axle (3,) of wheel i in the world."""
+        return self.data.oMf[self._wheel_frames[i]].rotation @ self.cm.wheels[i].axle
+
+    def com(self) -> np.ndarray:
+        return self.data.com[0]
+
+    def com_jacobian(self) -> np.ndarray:
+        """(3, nv)."""
+        return self.data.Jcom
+
+    # -- phase 2: velocities -----------------------------------------------
+    def set_velocity(self, v: np.ndarray) -> None:
+        """b + g at (q, v), and the drift accelerations of frames and COM."""
+        m, d = self.model, self.data
+        self.v = v
+        self.bias = pin.nonLinearEffects(m, d, self.q, v).copy()
+        pin.forwardKinematics(m, d, self.q, v, self._zero_a)
+        pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)
+
+    def frame_velocity(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """Linear (3,) and angular (3,) velocity of a frame, world axes."""
+        twist = pin.getFrameVelocity(self.model, self.data, frame, LWA)
+        return twist.linear, twist.angular
+
+    def frame_drift(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """Classical linear (3,) and angular (3,) acceleration of a frame at zero joint acceleration."""
+        acc = pin.getFrameClassicalAcceleration(self.model, self.data, frame, LWA)
+        return acc.linear, acc.angular
+
+    def base_velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.frame_velocity(self._root_frame)
+
+    def base_drift(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.frame_drift(self._root_frame)
+
+    def wheel_velocity(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.frame_velocity(self._wheel_frames[i])
+
+    def wheel_drift(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.frame_drift(self._wheel_frames[i])
+
+    def com_velocity(self) -> np.ndarray:
+        return self.com_jacobian() @ self.v
+
+    def com_drift(self) -> np.ndarray:
+        return self.data.acom[0]

@@ -1,0 +1,117 @@
+"""Finite-difference checks of every task Jacobian and drift, and of J_c."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from control_core.constraints import ConstrainedDynamics
+from control_core.dynamics import RobotDynamics
+from control_core.tasks import NOMINAL_POSTURE, ComTask, Gains, HandGuideTask, HandWorldTask, PostureTask
+
+EPS = 1e-6
+
+
+def random_state(cm, rng):
+    q = cm.neutral()
+    q[0:3] += rng.normal(scale=0.3, size=3)
+    axis = rng.normal(size=3)
+    quat = pin.Quaternion(pin.exp3(0.3 * axis / np.linalg.norm(axis)))
+    q[3:7] = quat.coeffs()
+    q[7:] += rng.uniform(-0.5, 0.5, size=cm.model.nq - 7)
+    return q, rng.normal(size=cm.model.nv)
+
+
+@pytest.fixture(scope="module")
+def dyn(controller_model):
+    return RobotDynamics(controller_model)
+
+
+def make_tasks(dyn):
+    g = Gains(1.0, 1.0)
+    return [
+        ComTask(np.zeros(2), g),
+        HandWorldTask(np.zeros(3), g),
+        HandGuideTask(np.zeros(3), g),
+        PostureTask(NOMINAL_POSTURE, g, dyn),
+    ]
+
+
+def evaluate_at(dyn, task, q, v):
+    dyn.set_configuration(q)
+    dyn.set_velocity(v)
+    return task.evaluate(dyn)
+
+
+@pytest.mark.parametrize("index", range(4), ids=["com", "hand_world", "hand_guide", "posture"])
+def test_task_jacobian_and_drift_by_finite_differences(dyn, index):
+    task = make_tasks(dyn)[index]
+    model = dyn.model
+    rng = np.random.default_rng(10 + index)
+    for _ in range(5):
+        q, v = random_state(dyn.cm, rng)
+        state = evaluate_at(dyn, task, q, v)
+        fd = np.zeros_like(state.jacobian)
+        for k in range(model.nv):
+            dq = np.zeros(model.nv)
+            dq[k] = EPS
+            plus = evaluate_at(dyn, task, pin.integrate(model, q, dq), v).x
+            minus = evaluate_at(dyn, task, pin.integrate(model, q, -dq), v).x
+            fd[:, k] = (plus - minus) / (2 * EPS)
+        assert np.allclose(state.jacobian, fd, atol=1e-7), np.abs(state.jacobian - fd).max()
+        # Drift: d/dt (J v) along q(t) = integrate(q, v t), zero joint acceleration.
+        jv_plus = evaluate_at(dyn, task, pin.integrate(model, q, v * EPS), v).jacobian @ v
+        jv_minus = evaluate_at(dyn, task, pin.integrate(model, q, -v * EPS), v).jacobian @ v
+        assert np.allclose(state.drift, (jv_plus - jv_minus) / (2 * EPS), atol=1e-6)
+
+
+def constraint_at(dyn, q, v):
+    cons = ConstrainedDynamics(dyn)
+    dyn.set_configuration(q)
+    cons.update_configuration()
+    dyn.set_velocity(v)
+    cons.update_velocity()
+    return cons
+
+
+def test_contact_rows_are_the_material_contact_point_velocity(dyn):
+    """Rolling rows: u . (velocity of the wheel point now at the contact); normal rows: n . centre velocity."""
+    model, data = dyn.model, dyn.model.createData()
+    rng = np.random.default_rng(20)
+    for _ in range(5):
+        q, v = random_state(dyn.cm, rng)
+        cons = constraint_at(dyn, q, v)
+        jc = cons.jacobian.copy()
+        assert np.allclose(jc[0, [dyn.cm.hip_v, dyn.cm.thorax_v]], [1.0, -1.0]) and np.count_nonzero(jc[0]) == 2
+        pin.framesForwardKinematics(model, data, q)
+        for i, wheel in enumerate(dyn.cm.wheels):
+            placement = data.oMi[wheel.joint_id]
+            n = cons.normal
+            local_point = placement.actInv(placement.translation - wheel.radius * n)
+            u = np.cross(n, placement.rotation @ wheel.axle)
+            u /= np.linalg.norm(u)
+            fd_point, fd_centre = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+            for k in range(model.nv):
+                dq = np.zeros(model.nv)
+                dq[k] = EPS
+                points = []
+                for sign in (1, -1):
+                    pin.framesForwardKinematics(model, data, pin.integrate(model, q, sign * dq))
+                    points.append((data.oMi[wheel.joint_id].act(local_point), data.oMi[wheel.joint_id].translation.copy()))
+                fd_point[:, k] = (points[0][0] - points[1][0]) / (2 * EPS)
+                fd_centre[:, k] = (points[0][1] - points[1][1]) / (2 * EPS)
+            pin.framesForwardKinematics(model, data, q)
+            assert np.allclose(jc[1 + 2 * i], u @ fd_point, atol=1e-7)
+            assert np.allclose(jc[2 + 2 * i], n @ fd_centre, atol=1e-7)
+
+
+def test_constraint_drift_by_finite_differences(dyn):
+    model = dyn.model
+    rng = np.random.default_rng(21)
+    for _ in range(5):
+        q, v = random_state(dyn.cm, rng)
+        drift = constraint_at(dyn, q, v).drift.copy()
+        plus = constraint_at(dyn, pin.integrate(model, q, v * EPS), v).jacobian @ v
+        minus = constraint_at(dyn, pin.integrate(model, q, -v * EPS), v).jacobian @ v
+        assert np.allclose(drift, (plus - minus) / (2 * EPS), atol=1e-6)
