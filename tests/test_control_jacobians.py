@@ -98,7 +98,9 @@ def test_contact_rows_are_the_material_contact_point_velocity(dyn):
                 points = []
                 for sign in (1, -1):
                     pin.framesForwardKinematics(model, data, pin.integrate(model, q, sign * dq))
-                    points.append((data.oMi[wheel.joint_id].act(local_point), data.oMi[wheel.joint_id].translation.copy()))
+                    points.append(
+                        (data.oMi[wheel.joint_id].act(local_point), data.oMi[wheel.joint_id].translation.copy())
+                    )
                 fd_point[:, k] = (points[0][0] - points[1][0]) / (2 * EPS)
                 fd_centre[:, k] = (points[0][1] - points[1][1]) / (2 * EPS)
             pin.framesForwardKinematics(model, data, q)

@@ -1,0 +1,138 @@
+"""The prioritized, dynamically consistent whole-body compliant controller (DESIGN.md eqs. 17, 48-53).
+
+For levels k = 1..K in priority order, with J*_k = J_k UNbar_c and the
+torque-space metric phi*:
+  J*_{k|prec} = J*_k N*_prec,  Lambda*_{k|prec} = (J*_{k|prec} phi* J*_{k|prec}^T)^+,
+  F_k = Lambda*_{k|prec} (a_k^ref + c_k - J*_k phi* tau_prec),  tau_k = J*_{k|prec}^T F_k,
+  N*_prec <- N*_prec - Jbar*_{k|prec} J*_{k|prec},  Jbar* = phi* J*_{k|prec}^T Lambda*_{k|prec},
+with c_k = J_k A^-1 p - Jdot_k qdot the exact task bias under the constraints,
+so that xddot_k = J*_k phi* tau - c_k. Lambda* uses the damped, rank-revealing
+inverse of control_core.linalg at every level: the posture level is
+rank-deficient by construction (9 coordinates, 7 free directions after COM and
+hand), and any level can near a singularity.
+The last level may use the posture self-motion law (control_core.posture).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from control_core.constraints import ConstrainedDynamics
+from control_core.errors import ConfigError
+from control_core.linalg import psd_pinv, range_projector
+from control_core.posture import PostureGains, PostureMode, self_motion_acceleration
+from control_core.tasks import PostureTask, Task, TaskState
+
+
+@dataclass(frozen=True)
+class LevelReport:
+    """One priority level at one tick: task error (dim,), rate (dim,), a_ref (dim,), rank of its level."""
+
+    name: str
+    error: np.ndarray
+    rate: np.ndarray
+    reference: np.ndarray
+    rank: int
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """Torques (12,) N m in actuated order, after saturation at the drives' limits.
+
+    tau_unsaturated: (12,) N m, what the law asked for; saturated: (12,) bool.
+    levels: per priority level, its report. valid: False if the law produced
+    a non-finite value and the previous torque was held instead.
+    """
+
+    tau: np.ndarray
+    tau_unsaturated: np.ndarray
+    saturated: np.ndarray
+    levels: tuple[LevelReport, ...]
+    valid: bool
+
+
+class WholeBodyController:
+    """COM > hand > posture (or any task list), torque-level, dynamically consistent."""
+
+    def __init__(
+        self,
+        constraints: ConstrainedDynamics,
+        tasks: Sequence[Task],
+        torque_limits: np.ndarray,
+        dt: float,
+        posture_mode: PostureMode = PostureMode.SELF_MOTION,
+        posture_ke: float = 20.0,
+    ) -> None:
+        if not tasks:
+            raise ConfigError("tasks", list(tasks), "at least one task")
+        if not (dt > 0 and np.isfinite(dt)):
+            raise ConfigError("dt", dt, "a finite period > 0 s")
+        self.cons = constraints
+        self.tasks = list(tasks)
+        self.limits = np.asarray(torque_limits, dtype=float)
+        self.dt = dt
+        self.posture_mode = posture_mode
+        self.posture_ke = posture_ke
+        PostureGains(1.0, 1.0, posture_ke)  # validate ke once, here
+        self._prev_phi: np.ndarray | None = None
+        self._prev_rank = -1
+        self._last_tau = np.zeros(len(self.limits))
+
+    def reset(self) -> None:
+        """Forget the time history (Phi_dot) and the held torque, e.g. after re-enabling."""
+        self._prev_phi, self._prev_rank = None, -1
+        self._last_tau[:] = 0.0
+
+    def compute(self) -> ControlOutput:
+        """Torques for the current (already updated) dynamics and constraints."""
+        cons, dyn = self.cons, self.cons.dyn
+        phi, unbar = cons.phi, cons.unbar_c
+        a_inv_p = dyn.mass_inverse @ cons.bias
+        n_act = cons.n_act
+        null = np.eye(n_act)
+        tau = np.zeros(n_act)
+        reports = []
+        last = len(self.tasks) - 1
+        for k, task in enumerate(self.tasks):
+            state: TaskState = task.evaluate(dyn)
+            j_star = state.jacobian @ unbar
+            c = state.jacobian @ a_inv_p - state.drift
+            xdot = state.jacobian @ dyn.v
+            j_prec = j_star @ null
+            metric = j_prec @ phi @ j_prec.T
+            lam, rank = psd_pinv(metric)
+            if k == last and self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
+                a_ref = self._self_motion_reference(task, state, xdot, metric, rank)
+            else:
+                a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
+            force = lam @ (a_ref + c - j_star @ (phi @ tau))
+            tau = tau + j_prec.T @ force
+            null = null - phi @ j_prec.T @ lam @ j_prec
+            reports.append(LevelReport(task.name, state.x - task.goal, xdot, a_ref, rank))
+        return self._limit(tau, tuple(reports))
+
+    def _self_motion_reference(
+        self, task: Task, state: TaskState, xdot: np.ndarray, metric: np.ndarray, rank: int
+    ) -> np.ndarray:
+        gains = PostureGains(task.gains.kp, max(task.gains.kv, 1e-3), self.posture_ke)
+        error = state.x - task.goal
+        proj = range_projector(metric)
+        # Phi_dot by a backward difference; across a rank change Phi jumps, and
+        # that jump is not a rate, so it is dropped.
+        if self._prev_phi is None or rank != self._prev_rank:
+            proj_dot = np.zeros_like(proj)
+        else:
+            proj_dot = (proj - self._prev_phi) / self.dt
+        self._prev_phi, self._prev_rank = proj, rank
+        return self_motion_acceleration(proj, proj_dot, error, xdot, gains)
+
+    def _limit(self, tau: np.ndarray, reports: tuple[LevelReport, ...]) -> ControlOutput:
+        if not np.all(np.isfinite(tau)):
+            held = self._last_tau.copy()
+            return ControlOutput(held, tau, np.abs(held) >= self.limits, reports, valid=False)
+        clipped = np.minimum(np.maximum(tau, -self.limits), self.limits)
+        self._last_tau = clipped
+        return ControlOutput(clipped, tau, clipped != tau, reports, valid=True)

@@ -1,0 +1,61 @@
+"""The posture self-motion controller (paper eqs. 30-44, sign of eq. 41 corrected).
+
+In posture coordinates x_p, the part the higher tasks leave free is the range
+of phi*_{p|t} = J*_{3|2,1} phi* J*_{3|2,1}^T; Phi = phi*_{p|t} phi*_{p|t}^+ is
+its orthogonal projector. With X = -kp e - kv xdot_p and E = Phi X, the
+commanded closed loop xddot_p = Phi v with
+
+    v = (1/kv) (K_E E - kp xdot_p + Phi_dot X)
+
+gives V = 1/2 E^T E the derivative
+    Vdot = E^T Edot = E^T (Phi_dot X + Phi Xdot) = -E^T K_E E + E^T (I - Phi) Phi_dot X
+and the last term vanishes because E^T = X^T Phi and Phi (I - Phi) = 0. So
+Vdot = -E^T K_E E <= 0 for any time-varying projection. The extracted eq. (41)
+has "- Phi_dot X", which leaves Vdot = 2 E^T Phi_dot X - E^T K_E E: no guarantee.
+
+The naive alternative (eq. 29) commands xddot_p = Phi X and ignores how Phi
+turns; it is kept selectable for the comparison the paper makes.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from control_core.errors import ConfigError
+
+
+class PostureMode(enum.Enum):
+    SELF_MOTION = "self_motion"
+    NAIVE = "naive"
+
+
+@dataclass(frozen=True)
+class PostureGains:
+    """kp (1/s^2), kv (1/s, > 0: the law divides by it), ke (1/s, the rate K_E = ke I of E's decay)."""
+
+    kp: float
+    kv: float
+    ke: float
+
+    def __post_init__(self) -> None:
+        for name, value, low in (("kp", self.kp, 0.0), ("kv", self.kv, 1e-3), ("ke", self.ke, 0.0)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and low <= value <= 1e4):
+                raise ConfigError(f"posture gain {name}", value, f"a finite number in [{low:g}, 1e4]")
+
+
+def self_motion_acceleration(
+    phi: np.ndarray, phi_dot: np.ndarray, error: np.ndarray, xdot: np.ndarray, gains: PostureGains
+) -> np.ndarray:
+    """v (dim,) of the self-motion law; the closed loop is xddot = Phi v."""
+    x = -gains.kp * error - gains.kv * xdot
+    e = phi @ x
+    return (gains.ke * e - gains.kp * xdot + phi_dot @ x) / gains.kv
+
+
+def naive_acceleration(error: np.ndarray, xdot: np.ndarray, gains: PostureGains) -> np.ndarray:
+    """X = -kp e - kv xdot (eq. 29); the closed loop is xddot = Phi X."""
+    return -gains.kp * error - gains.kv * xdot

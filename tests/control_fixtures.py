@@ -1,0 +1,45 @@
+"""Building the controller stack at a state, for the control-core tests."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from control_core.constraints import ConstrainedDynamics
+from control_core.controller import WholeBodyController
+from control_core.dynamics import RobotDynamics
+from control_core.posture import PostureMode
+from control_core.tasks import NOMINAL_POSTURE, ComTask, Gains, HandGuideTask, PostureTask
+
+
+class Stack:
+    def __init__(self, cm, levels=3, posture_mode=PostureMode.SELF_MOTION):
+        self.cm = cm
+        self.dyn = RobotDynamics(cm)
+        self.cons = ConstrainedDynamics(self.dyn)
+        tasks = [
+            ComTask(np.zeros(2), Gains(100.0, 20.0)),
+            HandGuideTask(np.array([0.45, -0.2, 0.75]), Gains(50.0, 14.0)),
+            PostureTask(NOMINAL_POSTURE, Gains(20.0, 9.0), self.dyn),
+        ][:levels]
+        self.tasks = tasks
+        self.ctrl = WholeBodyController(self.cons, tasks, np.full(12, 1e9), dt=1e-3, posture_mode=posture_mode)
+
+    def set_state(self, q, qdot_act):
+        """q (20,) and actuated velocities (12,); the full qdot follows from the constraints."""
+        self.dyn.set_configuration(q)
+        self.cons.update_configuration()
+        v = self.cons.velocity_from_actuated(qdot_act)
+        self.dyn.set_velocity(v)
+        self.cons.update_velocity()
+        return v
+
+
+def random_standing_state(cm, rng, tilt=0.15):
+    q = cm.neutral()
+    q[0:2] += rng.normal(scale=0.5, size=2)
+    axis = rng.normal(size=3)
+    q[3:7] = pin.Quaternion(pin.exp3(tilt * axis / np.linalg.norm(axis))).coeffs()
+    q[7:] += rng.uniform(-0.3, 0.3, size=cm.model.nq - 7)
+    q[cm.q_index("thorax")] = q[cm.q_index("hip")]  # the wire
+    return q, rng.normal(scale=0.3, size=12)

@@ -1,0 +1,108 @@
+"""The controller against its own model: constraint identities, exact task accelerations, priorities."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control_core.errors import ConfigError
+from control_core.linalg import psd_pinv, range_projector
+from control_core.tasks import Gains
+from tests.control_fixtures import Stack, random_standing_state
+
+N_STATES = 10
+
+
+@pytest.fixture(scope="module")
+def states(controller_model):
+    rng = np.random.default_rng(5)
+    return [random_standing_state(controller_model, rng) for _ in range(N_STATES)]
+
+
+def test_constraint_identities(controller_model, states):
+    s = Stack(controller_model)
+    a_inv = s.dyn.mass_inverse
+    for q, qdot_act in states:
+        v = s.set_state(q, qdot_act)
+        c = s.cons
+        assert np.allclose(c.jacobian @ v, 0.0, atol=1e-12), "qdot = UNbar_c qdot_act violates J_c qdot = 0"
+        assert np.allclose(c.jacobian @ c.unbar_c, 0.0, atol=1e-12)
+        assert np.allclose(c.un_c @ c.unbar_c, np.eye(12), atol=1e-10), "UNbar_c is not a right inverse of U N_c"
+        assert np.allclose(c.null_c @ c.null_c, c.null_c, atol=1e-12), "N_c is not idempotent"
+        assert np.allclose(c.jacobian @ c.jbar_c, np.eye(7), atol=1e-10)
+        assert np.allclose(c.null_c @ a_inv, a_inv @ c.null_c.T, atol=1e-12), "N_c is not dynamically consistent"
+        assert np.linalg.matrix_rank(c.phi) == 12 and np.linalg.cond(c.phi) < 1e5
+        # The actuated part of qdot is the one we started from.
+        assert np.allclose(v[controller_model.actuated_v], qdot_act, atol=1e-10)
+
+
+def task_accelerations(stack, tau):
+    qddot = stack.cons.forward_dynamics(tau)
+    out = []
+    for task in stack.tasks:
+        st = task.evaluate(stack.dyn)
+        out.append(st.jacobian @ qddot + st.drift)
+    return qddot, out
+
+
+def test_feasible_tasks_reach_their_accelerations_and_lower_levels_do_not_disturb(controller_model, states):
+    stacks = [Stack(controller_model, levels=k) for k in (1, 2, 3)]
+    for q, qdot_act in states:
+        results = []
+        for s in stacks:
+            s.set_state(q, qdot_act)
+            out = s.ctrl.compute()
+            assert out.valid
+            qddot, acc = task_accelerations(s, out.tau_unsaturated)
+            assert np.allclose(s.cons.jacobian @ qddot + s.cons.drift, 0.0, atol=1e-8), "constraint violated"
+            results.append((out, acc))
+        full_out, full_acc = results[2]
+        com_ref, hand_ref = full_out.levels[0].reference, full_out.levels[1].reference
+        assert np.allclose(full_acc[0], com_ref, atol=1e-8)
+        assert np.allclose(full_acc[1], hand_ref, atol=1e-8)
+        # Adding the hand, then the posture, leaves the COM (and then the hand) accelerations unchanged.
+        assert np.allclose(results[0][1][0], full_acc[0], atol=1e-8)
+        assert np.allclose(results[1][1][0], full_acc[0], atol=1e-8)
+        assert np.allclose(results[1][1][1], full_acc[1], atol=1e-8)
+        # 12 - 2 - 3 = 7 directions are left to the posture, but two of them are the
+        # base translating under a fixed upper body, which moves neither a joint
+        # nor (in guide mode) the hand or the COM task: the posture controls 5.
+        assert [lvl.rank for lvl in full_out.levels] == [2, 3, 5]
+
+
+def test_posture_level_gets_what_is_left(controller_model, states):
+    """In the posture's free directions (Phi), the posture reaches Phi a_ref exactly."""
+    s = Stack(controller_model)
+    for q, qdot_act in states[:3]:
+        s.set_state(q, qdot_act)
+        out = s.ctrl.compute()
+        _, acc = task_accelerations(s, out.tau_unsaturated)
+        # Rebuild Phi from the same metric the controller used.
+        unbar, phi = s.cons.unbar_c, s.cons.phi
+        null = np.eye(12)
+        for task in s.tasks[:2]:
+            j = task.evaluate(s.dyn).jacobian @ unbar @ null
+            lam, _ = psd_pinv(j @ phi @ j.T)
+            null = null - phi @ j.T @ lam @ j
+        jp = s.tasks[2].evaluate(s.dyn).jacobian @ unbar @ null
+        proj = range_projector(jp @ phi @ jp.T)
+        assert np.allclose(proj @ acc[2], proj @ out.levels[2].reference, atol=1e-8)
+
+
+def test_bad_gains_are_refused_by_name():
+    with pytest.raises(ConfigError, match=r"gain kp = -1.0: expected a finite number in \[0, 100000\]"):
+        Gains(-1.0, 1.0)
+    with pytest.raises(ConfigError, match="kv"):
+        Gains(1.0, float("nan"))
+
+
+def test_nan_never_leaves_the_controller(controller_model, states):
+    s = Stack(controller_model)
+    q, qdot_act = states[0]
+    s.set_state(q, qdot_act)
+    good = s.ctrl.compute()
+    assert good.valid
+    s.tasks[1].goal = np.array([np.nan, 0.0, 0.0])  # bypassing set_goal's check, as a corrupted state would
+    bad = s.ctrl.compute()
+    assert not bad.valid and np.all(np.isfinite(bad.tau))
+    assert np.array_equal(bad.tau, good.tau)
