@@ -95,7 +95,6 @@ class WholeBodyController:
         null = np.eye(n_act)
         tau = np.zeros(n_act)
         reports = []
-        last = len(self.tasks) - 1
         for k, task in enumerate(self.tasks):
             state: TaskState = task.evaluate(dyn)
             j_star = state.jacobian @ unbar
@@ -103,8 +102,8 @@ class WholeBodyController:
             xdot = state.jacobian @ dyn.v
             j_prec = j_star @ null
             metric = j_prec @ phi @ j_prec.T
-            lam, rank = psd_pinv(metric)
-            if k == last and self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
+            lam, rank = psd_pinv(metric, task.singular_threshold)
+            if self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
                 a_ref = self._self_motion_reference(task, state, xdot, metric, rank)
             else:
                 a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)

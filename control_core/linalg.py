@@ -2,11 +2,14 @@
 
 - SPD and well conditioned (the mass matrix, Lambda_c, phi* with the base free):
   Cholesky solves.
-- Possibly rank-deficient by construction (the posture level after COM and
-  hand; any level near a singularity): an eigen-decomposition pseudo-inverse
-  of the symmetric PSD matrix that drops directions below RANK_RTOL of the
-  largest eigenvalue and damps the rest (Tikhonov, DAMPING^2 relative), so
-  the torque stays bounded as a task approaches a singularity.
+- Possibly rank-deficient or near-singular (every task level: the posture
+  after COM and hand by construction, the hand when the arm stretches): an
+  eigen-decomposition pseudo-inverse of the symmetric PSD matrix. Directions
+  below RANK_RTOL of the largest eigenvalue are dropped (rank); directions
+  below `threshold` of it are damped with a damping that grows from zero at
+  the threshold (singular-value dependent damped least squares), so the
+  inverse is exact away from singularities and bounded, 1 / (2 threshold
+  s_max) at most, near them.
 """
 
 from __future__ import annotations
@@ -15,8 +18,6 @@ import numpy as np
 
 # Eigenvalues below this fraction of the largest are treated as zero (rank drop).
 RANK_RTOL = 1e-8
-# Relative Tikhonov damping of the kept eigenvalues: inv(s) -> s / (s^2 + (DAMPING s_max)^2).
-DAMPING = 1e-6
 
 
 def spd_inverse(a: np.ndarray) -> np.ndarray:
@@ -26,13 +27,18 @@ def spd_inverse(a: np.ndarray) -> np.ndarray:
     return inv_lower.T @ inv_lower
 
 
-def psd_pinv(a: np.ndarray) -> tuple[np.ndarray, int]:
-    """Damped pseudo-inverse of a symmetric PSD matrix and its numerical rank."""
+def psd_pinv(a: np.ndarray, threshold: float = 0.0) -> tuple[np.ndarray, int]:
+    """Damped pseudo-inverse of a symmetric PSD matrix and its numerical rank.
+
+    inv(s) = s / (s^2 + lam^2), lam^2 = (t s_max)^2 - s^2 below t s_max (t = threshold), else 0.
+    """
     s, vecs = np.linalg.eigh(a)
     s_max = max(float(s[-1]), 1e-300)
     keep = s > RANK_RTOL * s_max
+    kept = s[keep]
+    lam2 = np.maximum((threshold * s_max) ** 2 - kept**2, 0.0)
     s_inv = np.zeros_like(s)
-    s_inv[keep] = s[keep] / (s[keep] ** 2 + (DAMPING * s_max) ** 2)
+    s_inv[keep] = kept / (kept**2 + lam2)
     return (vecs * s_inv) @ vecs.T, int(keep.sum())
 
 

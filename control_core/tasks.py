@@ -43,10 +43,18 @@ class Gains:
 
 
 class Task(ABC):
-    """A controlled coordinate with a goal and PD gains."""
+    """A controlled coordinate with a goal and PD gains.
+
+    max_error: the PD law sees the error clipped to +-max_error per coordinate, so
+    a far goal (or a limp arm being enabled) asks for a bounded acceleration.
+    singular_threshold: relative eigenvalue of the level's metric below which
+    its inverse is damped (control_core.linalg.psd_pinv).
+    """
 
     name: str
     dim: int
+    max_error: float = np.inf
+    singular_threshold: float = 0.0
 
     def __init__(self, goal: np.ndarray, gains: Gains) -> None:
         self.goal = self._checked_goal(goal)
@@ -66,24 +74,31 @@ class Task(ABC):
         """x, J and Jdot qdot at the dynamics' (q, v)."""
 
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
-        """Desired acceleration (dim,): a_ref = -kp (x - goal) - kv xdot."""
-        return -self.gains.kp * (state.x - self.goal) - self.gains.kv * xdot
+        """Desired acceleration (dim,): a_ref = -kp clip(x - goal) - kv xdot."""
+        error = np.clip(state.x - self.goal, -self.max_error, self.max_error)
+        return -self.gains.kp * error - self.gains.kv * xdot
 
 
 class ComTask(Task):
-    """Horizontal position of the whole-robot COM relative to the wheels' contact centroid.
+    """Horizontal offset of the whole-robot COM from the wheels' contact centroid, in heading axes.
 
-    x = S (c - (1/3) sum_i p_i), S the world x, y rows, p_i = wheel centre - R n
-    (n the base z-axis). The contact points are geometric points, not material
-    ones: p_i moves with the base and the wheel centre, not with the spin, so
-    J_p = J_centre + R [n]x J_w,base (from n_dot = w_base x n).
+    d = c - (1/3) sum_i p_i with p_i = wheel centre - R n (n the base z-axis);
+    x = H^T S d, S the world x, y rows and H = [h, h_perp] the base's heading
+    (its x-axis projected on the floor). The support triangle turns with the
+    base, so the offset is measured in axes that turn with it: in world axes the
+    offset of a yawing robot changes without any change in balance, and the
+    controller would "balance" by spinning the base.
+    The contact points are geometric, not material: p_i moves with the base and
+    the wheel centre, not with the spin, so J_p = J_centre + R [n]x J_w,base.
     Goal zero: the COM over the middle of the support triangle.
     """
 
     name, dim = "com", 2
+    max_error, singular_threshold = 0.05, 0.02
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        n = dyn.base_rotation()[:, 2]
+        rot = dyn.base_rotation()
+        n = rot[:, 2]
         jw_base = dyn.base_jacobian()[3:]
         _, w = dyn.base_velocity()
         _, alpha = dyn.base_drift()
@@ -97,17 +112,51 @@ class ComTask(Task):
             j_centroid += dyn.wheel_jacobian(i)[:3] + wheel.radius * skew(n) @ jw_base
             a_centroid += dyn.wheel_drift(i)[0] - wheel.radius * n_ddot
         k = 1.0 / len(wheels)
-        return TaskState(
-            x=(dyn.com() - k * centroid)[:2],
-            jacobian=(dyn.com_jacobian() - k * j_centroid)[:2],
-            drift=(dyn.com_drift() - k * a_centroid)[:2],
+        d = (dyn.com() - k * centroid)[:2]
+        j_d = (dyn.com_jacobian() - k * j_centroid)[:2]
+        d_dot = j_d @ dyn.v
+        dd_drift = (dyn.com_drift() - k * a_centroid)[:2]
+        heading, j_psi, psi_dot, psi_ddot = _heading(rot, w, alpha, jw_base)
+        h, h_perp = heading, np.array([-heading[1], heading[0]])
+        x = np.array([h @ d, h_perp @ d])
+        y = np.array([h @ d_dot, h_perp @ d_dot])
+        # xdot = H^T d_dot + psi_dot (x2, -x1): the axes turn at the heading rate.
+        turn = np.array([x[1], -x[0]])
+        jacobian = np.vstack([h @ j_d, h_perp @ j_d]) + np.outer(turn, j_psi)
+        drift = (
+            np.array([h @ dd_drift, h_perp @ dd_drift])
+            + 2 * psi_dot * np.array([y[1], -y[0]])
+            + psi_ddot * turn
+            - psi_dot**2 * x
         )
+        return TaskState(x=x, jacobian=jacobian, drift=drift)
+
+
+def _heading(rot: np.ndarray, w: np.ndarray, alpha: np.ndarray, jw_base: np.ndarray):
+    """The base heading on the floor and its rate terms.
+
+    psi = atan2(R10, R00) (the base x-axis r0 = (a, b, c)); with r0_dot = w x r0,
+    psi_dot = g . w, g = (-c a, -c b, rho^2) / rho^2, rho^2 = a^2 + b^2.
+    Returns h (2,), J_psi (nv,), psi_dot and the drift psi_ddot = g_dot . w + g . alpha.
+    """
+    r0 = rot[:, 0]
+    a, b, c = r0
+    rho2 = a * a + b * b
+    g = np.array([-c * a, -c * b, rho2]) / rho2
+    da, db, dc = np.cross(w, r0)
+    drho2 = 2 * (a * da + b * db)
+    g_dot = np.array(
+        [-(dc * a + c * da) / rho2 + c * a * drho2 / rho2**2, -(dc * b + c * db) / rho2 + c * b * drho2 / rho2**2, 0.0]
+    )
+    rho = np.sqrt(rho2)
+    return np.array([a, b]) / rho, g @ jw_base, float(g @ w), float(g_dot @ w + g @ alpha)
 
 
 class HandWorldTask(Task):
     """Goal mode: the hand point in the world (3,), m."""
 
     name, dim = "hand", 3
+    max_error, singular_threshold = 0.1, 0.02
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         frame = dyn.cm.hand_frame
@@ -129,6 +178,7 @@ class HandGuideTask(Task):
     """
 
     name, dim = "hand", 3
+    max_error, singular_threshold = 0.1, 0.02
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         frame = dyn.cm.hand_frame
@@ -154,6 +204,10 @@ class PostureTask(Task):
     """
 
     name, dim = "posture", 9
+    # The posture level keeps weakly controllable directions (through the base's
+    # coupling) whose eigenvalues sit just above the rank cut: undamped, they
+    # would flicker in and out of the rank with gains of 1e5.
+    max_error, singular_threshold = 0.5, 1e-4
     JOINTS = ("waist", "hip", "arm_j0", "arm_j1", "arm_j2", "arm_j3", "arm_j4", "arm_j5", "arm_j6")
 
     def __init__(self, goal: np.ndarray, gains: Gains, dyn: RobotDynamics) -> None:
@@ -165,6 +219,31 @@ class PostureTask(Task):
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         return TaskState(x=dyn.q[self._q_index], jacobian=self._jacobian, drift=self._drift)
+
+
+class BaseTask(Task):
+    """The base on the floor: world x, y of its origin (m) and its heading psi (rad), (3,).
+
+    With kp = 0 it only damps what the other tasks leave free: in guide mode the
+    base can translate and turn under a fixed upper body without changing the
+    COM, hand or posture coordinates. (psi is not wrapped: use kp = 0, or goals
+    near the current heading.)
+    """
+
+    name, dim = "base", 3
+    singular_threshold = 1e-4
+
+    def evaluate(self, dyn: RobotDynamics) -> TaskState:
+        rot = dyn.base_rotation()
+        j_base = dyn.base_jacobian()
+        _, w = dyn.base_velocity()
+        a_lin, alpha = dyn.base_drift()
+        heading, j_psi, _, psi_ddot = _heading(rot, w, alpha, j_base[3:])
+        return TaskState(
+            x=np.array([*dyn.base_position()[:2], np.arctan2(heading[1], heading[0])]),
+            jacobian=np.vstack([j_base[:2], j_psi]),
+            drift=np.array([a_lin[0], a_lin[1], psi_ddot]),
+        )
 
 
 # The posture of DESIGN.md: zero except the elbow at 90 degrees.

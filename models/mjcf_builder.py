@@ -300,7 +300,7 @@ def build_robot(p: Parameters, variant: WheelVariant) -> ET.Element:
     ))  # fmt: skip
     _sub(base, "freejoint", name="root")
     ixx = b.chassis_mass * (3 * b.chassis_radius**2 + (2 * b.chassis_half_height) ** 2) / 12
-    _sub(base, "inertial", pos=fmt(0, 0, b.chassis_com_z), mass=fmt(b.chassis_mass),
+    _sub(base, "inertial", pos=fmt(*b.chassis_com_xy, b.chassis_com_z), mass=fmt(b.chassis_mass),
          diaginertia=fmt(ixx, ixx, b.chassis_mass * b.chassis_radius**2 / 2))  # fmt: skip
     # The chassis disc collides with the terrain, so that tipping shows as a contact.
     _sub(base, "geom", name="chassis", type="cylinder", size=fmt(b.chassis_radius, b.chassis_half_height),

@@ -67,6 +67,7 @@ class Base:
     chassis_half_height: float  # m
     chassis_center_z: float  # m
     chassis_com_z: float  # m
+    chassis_com_xy: tuple[float, float]  # m, ballast offset
     column_radius: float  # m
     imu_z: float  # m
 
@@ -223,6 +224,7 @@ def load_parameters(path: Path | str = DEFAULT_PARAMETERS) -> Parameters:
         chassis_half_height=_positive(ch, "half_height", "chassis"),
         chassis_center_z=float(_get(ch, "center_z", "chassis")),
         chassis_com_z=float(_get(ch, "com_z", "chassis")),
+        chassis_com_xy=_vector(ch, "com_xy", "chassis", 2),  # type: ignore[arg-type]
         column_radius=_positive(ch, "column_radius", "chassis"),
         imu_z=float(_get(ch, "imu_z", "chassis")),
     )

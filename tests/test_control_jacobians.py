@@ -8,7 +8,7 @@ import pytest
 
 from control_core.constraints import ConstrainedDynamics
 from control_core.dynamics import RobotDynamics
-from control_core.tasks import NOMINAL_POSTURE, ComTask, Gains, HandGuideTask, HandWorldTask, PostureTask
+from control_core.tasks import NOMINAL_POSTURE, BaseTask, ComTask, Gains, HandGuideTask, HandWorldTask, PostureTask
 
 EPS = 1e-6
 
@@ -35,6 +35,7 @@ def make_tasks(dyn):
         HandWorldTask(np.zeros(3), g),
         HandGuideTask(np.zeros(3), g),
         PostureTask(NOMINAL_POSTURE, g, dyn),
+        BaseTask(np.zeros(3), g),
     ]
 
 
@@ -44,7 +45,7 @@ def evaluate_at(dyn, task, q, v):
     return task.evaluate(dyn)
 
 
-@pytest.mark.parametrize("index", range(4), ids=["com", "hand_world", "hand_guide", "posture"])
+@pytest.mark.parametrize("index", range(5), ids=["com", "hand_world", "hand_guide", "posture", "base"])
 def test_task_jacobian_and_drift_by_finite_differences(dyn, index):
     task = make_tasks(dyn)[index]
     model = dyn.model

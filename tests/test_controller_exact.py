@@ -64,10 +64,19 @@ def test_feasible_tasks_reach_their_accelerations_and_lower_levels_do_not_distur
         assert np.allclose(results[0][1][0], full_acc[0], atol=1e-8)
         assert np.allclose(results[1][1][0], full_acc[0], atol=1e-8)
         assert np.allclose(results[1][1][1], full_acc[1], atol=1e-8)
-        # 12 - 2 - 3 = 7 directions are left to the posture, but two of them are the
-        # base translating under a fixed upper body, which moves neither a joint
-        # nor (in guide mode) the hand or the COM task: the posture controls 5.
-        assert [lvl.rank for lvl in full_out.levels] == [2, 3, 5]
+        # 12 - 2 - 3 = 7 directions are left to the posture, but three of them are the
+        # base translating and turning under a fixed upper body, which moves no joint
+        # and (in guide mode) neither the hand nor the COM: the posture controls 4.
+        # On a tilted base, turning about the base normal moves the COM in heading
+        # axes a little: 5.
+        assert [lvl.rank for lvl in full_out.levels[:2]] == [2, 3]
+        assert full_out.levels[2].rank in (4, 5)
+
+
+def test_posture_rank_upright(controller_model):
+    s = Stack(controller_model)
+    s.set_state(controller_model.neutral(), np.zeros(12))
+    assert [lvl.rank for lvl in s.ctrl.compute().levels] == [2, 3, 4]
 
 
 def test_posture_level_gets_what_is_left(controller_model, states):

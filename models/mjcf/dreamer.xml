@@ -24,7 +24,7 @@
     <body name="base" pos="0 0 0.1">
       <!-- ASSUMPTION: no public description of Dreamer's base exists. Only the wheel triangle (centre radius 0.24 m, Trikey) is published; chassis mass 25.0 kg and shape, wheel radius 0.1 m, wheel mass 1.0 kg, torso mount height 0.45 m, wheel torque limit 30.0 N m and the rollers are assumed. -->
       <freejoint name="root" />
-      <inertial pos="0 0 0.05" mass="25" diaginertia="0.290833333333 0.290833333333 0.5" />
+      <inertial pos="-0.0289 0.0493 0.05" mass="25" diaginertia="0.290833333333 0.290833333333 0.5" />
       <geom name="chassis" type="cylinder" size="0.2 0.07" pos="0 0 0.03" material="chassis" contype="1" conaffinity="0" condim="3" />
       <geom class="visual" material="chassis" type="capsule" fromto="0 0 0.03 0 0 0.45" size="0.06" />
       <geom class="visual" material="hub" type="cylinder" size="0.12 0.01" pos="0 0 0.45" />

@@ -1,0 +1,190 @@
+"""One control tick: bus feedback in, drive commands out (estimate, then control).
+
+ControlCore owns the controller model's workspace, the estimator, the tasks
+(COM > hand > posture > base damping) and the controller, and turns the
+operator's Intent into drive commands without jumps:
+- enabling a drive group ramps its torque in over ENABLE_RAMP_S; disabling or
+  an e-stop drops it at once (the drives' brakes and dynamic braking take over);
+- hand goals move at most GOAL_SPEED toward a new goal, gains glide to new
+  values with time constant GAIN_TAU_S, and a change of hand mode starts the
+  new task at the hand's current coordinate (bumpless);
+- while the base is disabled its braked wheels are constraints of the model;
+- a non-finite law holds the previous torque; if that lasts FAULT_HOLD_S, every
+  drive is disabled.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from control_core.backend import BusFeedback, DriveCommand
+from control_core.constraints import ConstrainedDynamics
+from control_core.controller import ControlOutput, WholeBodyController
+from control_core.dynamics import RobotDynamics
+from control_core.estimator import EstimatedState, StateEstimator
+from control_core.intent import HandMode, Intent, IntentBox
+from control_core.tasks import NOMINAL_POSTURE, BaseTask, ComTask, Gains, HandGuideTask, HandWorldTask, PostureTask
+from models.controller_model import ControllerModel
+
+ENABLE_RAMP_S = 0.5
+# How fast task goals follow their targets (and glide in after enabling).
+GOAL_SPEED = 0.5  # m/s, hand
+COM_GOAL_SPEED = 0.1  # m/s
+POSTURE_GOAL_SPEED = 0.5  # rad/s (norm over the 9 joints)
+GAIN_TAU_S = 0.05
+FAULT_HOLD_S = 0.05
+UPPER = slice(3, 12)  # waist, hip, arm in actuated order
+WHEELS = slice(0, 3)
+
+
+@dataclass(frozen=True)
+class TickReport:
+    """What one tick did. q (20,), v (19,): estimate; tau (12,) N m: commanded;
+    saturated (12,) bool; com_error (2,) m; hand_error (3,) m; posture_error (9,) rad;
+    enable (12,) bool; valid: the law gave finite torques."""
+
+    time_s: float
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    saturated: np.ndarray
+    com_error: np.ndarray
+    hand_error: np.ndarray
+    posture_error: np.ndarray
+    enable: np.ndarray
+    valid: bool
+
+
+class ControlCore:
+    def __init__(self, cm: ControllerModel, dt: float, intents: IntentBox, start_position: np.ndarray) -> None:
+        self.cm = cm
+        self.dt = dt
+        self.intents = intents
+        self.dyn = RobotDynamics(cm)
+        self.cons = ConstrainedDynamics(self.dyn)
+        self.estimator = StateEstimator(self.cons, dt, start_position)
+        intent = intents.get()
+        self.nominal_guide_offset = self._hand_offset_at_home()
+        self.com = ComTask(np.zeros(2), intent.com_gains)
+        self.guide = HandGuideTask(self.nominal_guide_offset, intent.hand_gains)
+        self.world_hand = HandWorldTask(np.zeros(3), intent.hand_gains)
+        self.posture = PostureTask(NOMINAL_POSTURE, intent.posture_gains, self.dyn)
+        self.base = BaseTask(np.zeros(3), Gains(0.0, intent.base_damping))
+        self._hand_mode = intent.hand_mode
+        self.controller = WholeBodyController(
+            self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
+        )
+        self._ramp = np.zeros(12)  # 0..1 per drive
+        self._invalid_s = 0.0
+        self._held_world_goal = np.zeros(3)
+        self._intent = intent
+
+    def _hand_offset_at_home(self) -> np.ndarray:
+        self.dyn.set_configuration(self.cm.neutral())
+        rot = self.dyn.base_rotation()
+        return rot.T @ (self.dyn.frame_position(self.cm.hand_frame) - self.dyn.base_position())
+
+    def _hand_task(self) -> HandGuideTask | HandWorldTask:
+        return self.guide if self._hand_mode is HandMode.GUIDE else self.world_hand
+
+    def _tasks(self) -> list:
+        return [self.com, self._hand_task(), self.posture, self.base]
+
+    # -- intent to task settings ----------------------------------------------
+    def _apply_intent(self, intent: Intent, active: bool) -> None:
+        """Task goals, gains and modes for this tick; `active`: the whole-body law runs."""
+        switched = intent.hand_mode is not self._hand_mode
+        self._hand_mode = intent.hand_mode
+        hand = self._hand_task()
+        if switched:
+            self.controller.tasks = self._tasks()
+            self._held_world_goal = self.world_hand.evaluate(self.dyn).x
+            hand.set_goal(hand.evaluate(self.dyn).x)  # bumpless
+        if not active:
+            # While the law is off every goal sits on the current coordinate, so
+            # enabling starts from zero error and glides to the targets.
+            for task in (self.com, hand, self.posture):
+                task.set_goal(task.evaluate(self.dyn).x)
+            self._held_world_goal = self.world_hand.evaluate(self.dyn).x
+            return
+        hand_target = intent.hand_goal
+        if hand_target is None:
+            hand_target = self.nominal_guide_offset if self._hand_mode is HandMode.GUIDE else self._held_world_goal
+        for task, target, speed in (
+            (self.com, np.zeros(2), COM_GOAL_SPEED),
+            (hand, hand_target, GOAL_SPEED),
+            (self.posture, NOMINAL_POSTURE, POSTURE_GOAL_SPEED),
+        ):
+            step = target - task.goal
+            dist = float(np.linalg.norm(step))
+            limit = speed * self.dt
+            task.set_goal(target if dist <= limit else task.goal + step * (limit / dist))
+        alpha = 1.0 - math.exp(-self.dt / GAIN_TAU_S)
+        for t, target in (
+            (self.com, intent.com_gains),
+            (self.guide, intent.hand_gains),
+            (self.world_hand, intent.hand_gains),
+            (self.posture, intent.posture_gains),
+            (self.base, Gains(0.0, intent.base_damping)),
+        ):
+            g = t.gains
+            if g != target:
+                t.gains = Gains(g.kp + alpha * (target.kp - g.kp), g.kv + alpha * (target.kv - g.kv))
+        self.controller.posture_mode = intent.posture_mode
+
+    # -- the tick ---------------------------------------------------------------
+    def tick(self, fb: BusFeedback) -> tuple[DriveCommand, TickReport]:
+        return self.control(fb, self.estimate(fb))
+
+    def estimate(self, fb: BusFeedback) -> EstimatedState:
+        """Phase 1: the state, and every model term of this tick."""
+        intent = self.intents.get()
+        self._intent = intent  # one snapshot for the whole tick
+        self.cons.set_wheels_locked(not (intent.base_enabled and not intent.estop))
+        return self.estimator.update(fb)
+
+    def control(self, fb: BusFeedback, est: EstimatedState) -> tuple[DriveCommand, TickReport]:
+        """Phase 2: the drive commands for the estimated state."""
+        intent = self._intent
+        active = intent.upper_body_enabled and not intent.estop
+        self._apply_intent(intent, active)
+        enable = np.zeros(12, bool)
+        if not intent.estop:
+            enable[UPPER] = intent.upper_body_enabled
+            enable[WHEELS] = intent.base_enabled
+        if active:
+            out = self.controller.compute()
+        else:
+            out = self._hold_base(fb)
+        self._invalid_s = 0.0 if out.valid else self._invalid_s + self.dt
+        if self._invalid_s >= FAULT_HOLD_S:
+            enable[:] = False
+        self._ramp = np.where(enable, np.minimum(self._ramp + self.dt / ENABLE_RAMP_S, 1.0), 0.0)
+        tau = out.tau * self._ramp
+        return DriveCommand(torque=tau, enable=enable), self._report(fb, est, out, tau, enable)
+
+    def _hold_base(self, fb: BusFeedback) -> ControlOutput:
+        """Upper body off: no whole-body law; an enabled base only damps its wheels."""
+        self.controller.reset()
+        tau = np.zeros(12)
+        tau[WHEELS] = -2.0 * fb.velocity[WHEELS]
+        tau = np.clip(tau, -self.cm.torque_limits, self.cm.torque_limits)
+        return ControlOutput(tau, tau, np.zeros(12, bool), (), valid=True)
+
+    def _report(self, fb, est: EstimatedState, out: ControlOutput, tau, enable) -> TickReport:
+        levels = {lvl.name: lvl.error for lvl in out.levels}
+        return TickReport(
+            time_s=fb.time_s,
+            q=est.q,
+            v=est.v,
+            tau=tau,
+            saturated=out.saturated,
+            com_error=levels.get("com", self.com.evaluate(self.dyn).x - self.com.goal),
+            hand_error=levels.get("hand", np.full(3, np.nan)),
+            posture_error=levels.get("posture", np.full(9, np.nan)),
+            enable=enable,
+            valid=out.valid,
+        )

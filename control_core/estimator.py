@@ -1,0 +1,57 @@
+"""State estimation from bus data only (DESIGN.md section 4).
+
+- base orientation: the IMU quaternion (the IMU is mounted on the chassis,
+  aligned with the base frame);
+- actuated joints: the drives' encoders and velocities; thorax = hip (the wire);
+- the rest of qdot (base twist, thorax rate): qdot = UNbar_c qdot_act, which
+  is the velocity consistent with every constraint (eq. 15);
+- base position: odometry, the integral of that base velocity.
+The estimator fills the shared RobotDynamics and ConstrainedDynamics for the
+tick (both phases), so the controller reuses everything it computed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from control_core.backend import BusFeedback
+from control_core.constraints import ConstrainedDynamics
+from control_core.dynamics import RobotDynamics
+
+
+@dataclass(frozen=True)
+class EstimatedState:
+    """q (20,) and v (19,) of the controller model (Pinocchio conventions)."""
+
+    q: np.ndarray
+    v: np.ndarray
+
+
+class StateEstimator:
+    def __init__(self, constraints: ConstrainedDynamics, dt: float, start_position: np.ndarray) -> None:
+        self.cons = constraints
+        self.dyn: RobotDynamics = constraints.dyn
+        cm = self.dyn.cm
+        self.dt = dt
+        self._q_act = np.array([cm.q_index(j) for j in cm.actuated_joints])
+        self._q_hip, self._q_thorax = cm.q_index("hip"), cm.q_index("thorax")
+        self.position = np.array(start_position, dtype=float)  # odometry, world, m
+        self._q = cm.neutral()
+
+    def update(self, fb: BusFeedback) -> EstimatedState:
+        q = self._q
+        q[0:3] = self.position
+        w, x, y, z = fb.imu_quat
+        q[3:7] = (x, y, z, w)
+        q[self._q_act] = fb.position
+        q[self._q_thorax] = q[self._q_hip]
+        self.dyn.set_configuration(q)
+        self.cons.update_configuration()
+        v = self.cons.velocity_from_actuated(fb.velocity)
+        self.dyn.set_velocity(v)
+        self.cons.update_velocity()
+        # v[0:3] is the base's linear velocity in its own frame.
+        self.position = self.position + self.dt * (self.dyn.base_rotation() @ v[0:3])
+        return EstimatedState(q=q.copy(), v=v)

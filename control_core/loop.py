@@ -1,0 +1,133 @@
+"""The fixed-rate control loop: read, estimate + control, write, at absolute deadlines.
+
+Deadlines are t0 + k T. A tick that overruns skips the deadlines it missed
+(counted) instead of bursting to catch up, so the robot never sees a flurry of
+late commands. Unpaced, the loop runs back to back (headless runs, tests): the
+simulated backend's SYNC is then the only clock, and runs are deterministic.
+Per-phase durations are kept in a ring buffer for LoopStats.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from control_core.backend import Backend
+from control_core.core import ControlCore, TickReport
+from control_core.errors import ConfigError
+
+PHASES = ("read", "estimate", "control", "write")
+
+
+@dataclass(frozen=True)
+class PhaseTiming:
+    """Durations of one phase over the recorded ticks, s."""
+
+    median_s: float
+    p99_s: float
+    max_s: float
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    """ticks: run; missed: deadlines skipped after overruns; wall_s: elapsed; phases by name."""
+
+    ticks: int
+    missed: int
+    period_s: float
+    wall_s: float
+    phases: dict[str, PhaseTiming]
+
+    @property
+    def miss_ratio(self) -> float:
+        return self.missed / max(self.ticks + self.missed, 1)
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.ticks * self.period_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+class ControlLoop:
+    def __init__(
+        self,
+        backend: Backend,
+        core: ControlCore,
+        period_s: float,
+        paced: bool = True,
+        on_tick: Callable[[TickReport], None] | None = None,
+        history: int = 100_000,
+    ) -> None:
+        if not (0 < period_s <= 0.1):
+            raise ConfigError("period_s", period_s, "a period in (0, 0.1] s")
+        self.backend, self.core = backend, core
+        self.period_s, self.paced = period_s, paced
+        self.on_tick = on_tick
+        self._durations = np.zeros((history, len(PHASES)))
+        self.ticks = 0
+        self.missed = 0
+        self._wall = 0.0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def tick(self) -> TickReport:
+        t0 = time.perf_counter()
+        fb = self.backend.read()
+        t1 = time.perf_counter()
+        est = self.core.estimate(fb)
+        t2 = time.perf_counter()
+        command, report = self.core.control(fb, est)
+        t3 = time.perf_counter()
+        self.backend.write(command)
+        t4 = time.perf_counter()
+        self._durations[self.ticks % len(self._durations)] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3)
+        self.ticks += 1
+        if self.on_tick is not None:
+            self.on_tick(report)
+        return report
+
+    def run(self, ticks: int | None = None) -> LoopStats:
+        """Run `ticks` ticks (None: until stop()); returns the statistics."""
+        start = time.perf_counter()
+        deadline = start
+        done = 0
+        while not self._stop.is_set() and (ticks is None or done < ticks):
+            self.tick()
+            done += 1
+            if self.paced:
+                deadline += self.period_s
+                now = time.perf_counter()
+                if now > deadline:
+                    skipped = int((now - deadline) // self.period_s) + 1
+                    self.missed += skipped
+                    deadline += skipped * self.period_s
+                # Sleep most of the way, then spin: sleep() alone overshoots by ~0.1 ms.
+                while (remaining := deadline - time.perf_counter()) > 0:
+                    if remaining > 2e-4:
+                        time.sleep(remaining - 1.5e-4)
+        self._wall += time.perf_counter() - start
+        return self.stats()
+
+    def start(self) -> None:
+        """Run in a background thread until stop()."""
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.run, name="control-loop", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+
+    def stats(self) -> LoopStats:
+        n = min(self.ticks, len(self._durations))
+        d = self._durations[:n] if n else np.zeros((1, len(PHASES)))
+        phases = {
+            name: PhaseTiming(float(np.median(d[:, i])), float(np.percentile(d[:, i], 99)), float(d[:, i].max()))
+            for i, name in enumerate(PHASES)
+        }
+        return LoopStats(self.ticks, self.missed, self.period_s, self._wall, phases)

@@ -1,0 +1,128 @@
+"""The simulated robot: MuJoCo physics behaving as the drives and the IMU would.
+
+Shared by every stand-in for the real robot (the direct backend now, the
+CANopen stand-in drives later). A drive applies torque only while enabled, and
+clips it at its own limit; a disabled drive's joint holds on its brake (torso,
+wheels) or is damped by dynamic braking (arm), through models.brakes. The
+bus-level readout (encoders, drive torques, IMU) is all a controller may see;
+ground truth stays here, for logs and metrics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+import models
+from control_core.backend import BusFeedback
+from models.brakes import DriveBrakes
+from models.mjcf_builder import ACTUATED_JOINTS
+from models.parameters import load_parameters
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Standard deviations of white noise: quaternion components (-), gyro (rad/s), accel (m/s^2)."""
+
+    quat: float = 0.0
+    gyro: float = 0.0
+    accel: float = 0.0
+
+
+class SimWorld:
+    """A scene with Dreamer in it, stepped one control period at a time."""
+
+    def __init__(self, scene: str, period_s: float = 1e-3, imu_noise: ImuNoise | None = None, seed: int = 0) -> None:
+        self.scene = scene
+        self.scene_path = models.scene_path(scene)
+        self.model = mujoco.MjModel.from_xml_path(str(self.scene_path))
+        self.data = mujoco.MjData(self.model)
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
+        substeps = period_s / self.model.opt.timestep
+        if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
+            raise models.ModelError(
+                f"control period {period_s} s: expected a multiple of the timestep {self.model.opt.timestep} s"
+            )
+        self.substeps = round(substeps)
+        self.period_s = period_s
+        params = load_parameters()
+        self._wheel_radius = params.base.wheel_radius
+        self.brakes = DriveBrakes(self.model, params)
+        joints = [self.model.joint(j) for j in ACTUATED_JOINTS]
+        self._qadr = np.array([self.model.jnt_qposadr[j.id] for j in joints])
+        self._vadr = np.array([self.model.jnt_dofadr[j.id] for j in joints])
+        self._actuator = np.array([self.model.actuator(j).id for j in ACTUATED_JOINTS])
+        self.torque_limits = self.model.actuator_ctrlrange[self._actuator, 1].copy()
+        self._enabled = np.ones(12, bool)
+        self.set_enabled(np.zeros(12, bool))  # the robot powers up with every drive disabled
+        self._sensor = {
+            name: slice(self.model.sensor_adr[self.model.sensor(name).id],
+                        self.model.sensor_adr[self.model.sensor(name).id] + self.model.sensor_dim[self.model.sensor(name).id])
+            for name in ("imu_quat", "imu_gyro", "imu_accel")
+        }  # fmt: skip
+        self._noise = imu_noise or ImuNoise()
+        self._rng = np.random.default_rng(seed)
+        self._applied = np.zeros(12)
+        self.hand_body = self.model.site("hand").id
+        mujoco.mj_forward(self.model, self.data)
+
+    # -- drives ----------------------------------------------------------------
+    def set_enabled(self, enabled: np.ndarray) -> None:
+        """Per-drive power stage on or off (12,) bool; off engages brakes / dynamic braking."""
+        for i, joint in enumerate(ACTUATED_JOINTS):
+            if bool(enabled[i]) != self._enabled[i]:
+                self.brakes.set_enabled(self.data, joint, bool(enabled[i]))
+        self._enabled = np.array(enabled, dtype=bool)
+
+    def step(self, torque: np.ndarray) -> None:
+        """Apply torques (12,) N m for one control period (disabled drives apply none)."""
+        applied = np.where(self._enabled, np.clip(torque, -self.torque_limits, self.torque_limits), 0.0)
+        self._applied = applied
+        self.data.ctrl[self._actuator] = applied
+        for _ in range(self.substeps):
+            mujoco.mj_step(self.model, self.data)
+
+    def feedback(self) -> BusFeedback:
+        """What the drives and the IMU report now."""
+        d, s = self.data, self._sensor
+        quat = d.sensordata[s["imu_quat"]].copy()
+        gyro = d.sensordata[s["imu_gyro"]].copy()
+        accel = d.sensordata[s["imu_accel"]].copy()
+        n = self._noise
+        if n.quat or n.gyro or n.accel:
+            quat += self._rng.normal(scale=n.quat, size=4)
+            quat /= np.linalg.norm(quat)
+            gyro += self._rng.normal(scale=n.gyro, size=3)
+            accel += self._rng.normal(scale=n.accel, size=3)
+        return BusFeedback(
+            time_s=float(d.time),
+            position=d.qpos[self._qadr].copy(),
+            velocity=d.qvel[self._vadr].copy(),
+            torque=self._applied.copy(),
+            enabled=self._enabled.copy(),
+            fault=np.zeros(12, bool),
+            imu_quat=quat,
+            imu_gyro=gyro,
+            imu_accel=accel,
+        )
+
+    # -- the world outside the robot (scenarios, tests) ---------------------------
+    def place_base(self, x: float) -> None:
+        """Put the robot at world x on the terrain, aligned with the ground, at rest."""
+        position, quat = models.terrain(self.scene).base_pose(x, self._wheel_radius)
+        self.data.qpos[0:3], self.data.qpos[3:7] = position, quat
+        self.data.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def apply_hand_force(self, force: np.ndarray) -> None:
+        """A world force (3,) N at the hand site, e.g. an operator's grip (held until changed)."""
+        body = self.model.site_bodyid[self.hand_body]
+        point = self.data.site_xpos[self.hand_body]
+        torque = np.cross(point - self.data.xipos[body], force)
+        self.data.xfrc_applied[body, :3] = force
+        self.data.xfrc_applied[body, 3:] = torque
+
+    def hand_position(self) -> np.ndarray:
+        return self.data.site_xpos[self.hand_body].copy()
