@@ -95,7 +95,7 @@ class WholeBodyController:
         null = np.eye(n_act)
         tau = np.zeros(n_act)
         reports = []
-        for k, task in enumerate(self.tasks):
+        for task in self.tasks:
             state: TaskState = task.evaluate(dyn)
             j_star = state.jacobian @ unbar
             c = state.jacobian @ a_inv_p - state.drift

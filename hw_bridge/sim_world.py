@@ -57,11 +57,11 @@ class SimWorld:
         self.torque_limits = self.model.actuator_ctrlrange[self._actuator, 1].copy()
         self._enabled = np.ones(12, bool)
         self.set_enabled(np.zeros(12, bool))  # the robot powers up with every drive disabled
-        self._sensor = {
-            name: slice(self.model.sensor_adr[self.model.sensor(name).id],
-                        self.model.sensor_adr[self.model.sensor(name).id] + self.model.sensor_dim[self.model.sensor(name).id])
-            for name in ("imu_quat", "imu_gyro", "imu_accel")
-        }  # fmt: skip
+        self._sensor = {}
+        for name in ("imu_quat", "imu_gyro", "imu_accel"):
+            sensor = self.model.sensor(name).id
+            start = self.model.sensor_adr[sensor]
+            self._sensor[name] = slice(start, start + self.model.sensor_dim[sensor])
         self._noise = imu_noise or ImuNoise()
         self._rng = np.random.default_rng(seed)
         self._applied = np.zeros(12)
