@@ -21,15 +21,13 @@ from __future__ import annotations
 import numpy as np
 
 from control_core.dynamics import RobotDynamics
-from control_core.linalg import psd_pinv, spd_inverse
-
-
-def skew(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+from control_core.linalg import cross3, psd_pinv, skew, spd_inverse
 
 
 class ConstrainedDynamics:
     """J_c, its drift and the constrained projections of one tick (preallocated)."""
+
+    NORMAL_ROWS = np.array([2, 4, 6])  # the wheels' normal rows in J_c
 
     def __init__(self, dyn: RobotDynamics) -> None:
         self.dyn = dyn
@@ -67,7 +65,7 @@ class ConstrainedDynamics:
             jac = d.wheel_jacobian(i)
             jv, jw = jac[:3], jac[3:]
             delta = -wheel.radius * n
-            u = np.cross(n, d.wheel_axle(i))
+            u = cross3(n, d.wheel_axle(i))
             u /= np.linalg.norm(u)
             point = jv - skew(delta) @ jw  # material contact point's Jacobian (3, nv)
             rows += [u @ point, n @ jv]
@@ -113,20 +111,20 @@ class ConstrainedDynamics:
         d = self.dyn
         n = self.normal
         _, w_base = d.base_velocity()
-        n_dot = np.cross(w_base, n)
+        n_dot = cross3(w_base, n)
         drift = np.zeros(self.rows)
         for i, (u, delta) in enumerate(self._contact_rows):
             v_centre, w_wheel = d.wheel_velocity(i)
             a_centre, alpha = d.wheel_drift(i)
             axle = d.wheel_axle(i)
-            axle_dot = np.cross(w_base, axle)  # the axle turns with the base, not with the spin
-            u_raw = np.cross(n, axle)
+            axle_dot = cross3(w_base, axle)  # the axle turns with the base, not with the spin
+            u_raw = cross3(n, axle)
             norm = np.linalg.norm(u_raw)
-            u_raw_dot = np.cross(n_dot, axle) + np.cross(n, axle_dot)
+            u_raw_dot = cross3(n_dot, axle) + cross3(n, axle_dot)
             u_dot = (u_raw_dot - u * (u @ u_raw_dot)) / norm
             delta_dot = -d.cm.wheels[i].radius * n_dot
-            v_contact = v_centre + np.cross(w_wheel, delta)
-            a_contact = a_centre + np.cross(alpha, delta) + np.cross(w_wheel, delta_dot)
+            v_contact = v_centre + cross3(w_wheel, delta)
+            a_contact = a_centre + cross3(alpha, delta) + cross3(w_wheel, delta_dot)
             drift[1 + 2 * i] = u_dot @ v_contact + u @ a_contact
             drift[2 + 2 * i] = n_dot @ v_centre + n @ a_centre
         self.drift = drift

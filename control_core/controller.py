@@ -10,7 +10,14 @@ so that xddot_k = J*_k phi* tau - c_k. Lambda* uses the damped, rank-revealing
 inverse of control_core.linalg at every level: the posture level is
 rank-deficient by construction (9 coordinates, 7 free directions after COM and
 hand), and any level can near a singularity.
-The last level may use the posture self-motion law (control_core.posture).
+The posture level may use the self-motion law (control_core.posture).
+
+Support guard: the model's wheel contacts are bilateral, so the law can ask
+the floor to pull a wheel down (seen: -775 N on the front wheel when the COM
+goal jumps on a slope), and the real robot would tip. The torque is affine in
+the task references, so the guard blends between the torque that holds every
+task acceleration at zero and the full one, with the largest weight that keeps
+every predicted normal force above min_normal_force.
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ class ControlOutput:
     saturated: np.ndarray
     levels: tuple[LevelReport, ...]
     valid: bool
+    support_scale: float = 1.0  # 0..1, how much of the references the support guard let through
 
 
 class WholeBodyController:
@@ -65,6 +73,7 @@ class WholeBodyController:
         dt: float,
         posture_mode: PostureMode = PostureMode.SELF_MOTION,
         posture_ke: float = 20.0,
+        min_normal_force: float | None = 30.0,
     ) -> None:
         if not tasks:
             raise ConfigError("tasks", list(tasks), "at least one task")
@@ -76,6 +85,8 @@ class WholeBodyController:
         self.dt = dt
         self.posture_mode = posture_mode
         self.posture_ke = posture_ke
+        # Support guard (N): the model's contacts are bilateral, the floor's are not.
+        self.min_normal_force = min_normal_force
         PostureGains(1.0, 1.0, posture_ke)  # validate ke once, here
         self._prev_phi: np.ndarray | None = None
         self._prev_rank = -1
@@ -91,10 +102,8 @@ class WholeBodyController:
         cons, dyn = self.cons, self.cons.dyn
         phi, unbar = cons.phi, cons.unbar_c
         a_inv_p = dyn.mass_inverse @ cons.bias
-        n_act = cons.n_act
-        null = np.eye(n_act)
-        tau = np.zeros(n_act)
-        reports = []
+        null = np.eye(cons.n_act)
+        levels, refs, reports = [], [], []
         for task in self.tasks:
             state: TaskState = task.evaluate(dyn)
             j_star = state.jacobian @ unbar
@@ -107,11 +116,42 @@ class WholeBodyController:
                 a_ref = self._self_motion_reference(task, state, xdot, metric, rank)
             else:
                 a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
-            force = lam @ (a_ref + c - j_star @ (phi @ tau))
-            tau = tau + j_prec.T @ force
             null = null - phi @ j_prec.T @ lam @ j_prec
+            levels.append((j_star, c, j_prec, lam))
+            refs.append(a_ref)
             reports.append(LevelReport(task.name, state.x - task.goal, xdot, a_ref, rank))
-        return self._limit(tau, tuple(reports))
+        tau = self._torques(levels, refs)
+        scale = 1.0
+        if self.min_normal_force is not None:
+            # The law is affine in the references: between holding every task's
+            # acceleration at zero and the full references, take the largest step
+            # that keeps every wheel pressed on the ground.
+            hold = self._torques(levels, [np.zeros_like(r) for r in refs])
+            scale = self._support_scale(hold, tau)
+            tau = hold + scale * (tau - hold)
+        return self._limit(tau, tuple(reports), scale)
+
+    def _torques(self, levels: list, refs: list[np.ndarray]) -> np.ndarray:
+        phi = self.cons.phi
+        tau = np.zeros(self.cons.n_act)
+        for (j_star, c, j_prec, lam), a_ref in zip(levels, refs, strict=True):
+            tau = tau + j_prec.T @ (lam @ (a_ref + c - j_star @ (phi @ tau)))
+        return tau
+
+    def normal_forces(self, tau: np.ndarray) -> np.ndarray:
+        """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,)."""
+        c, d = self.cons, self.cons.dyn
+        lam = c.lambda_c @ (c.jacobian @ (d.mass_inverse @ (c.selection.T @ tau - d.bias)) + c.drift)
+        # A q_ddot + ... + J_c^T lambda = U^T tau: the ground pushes along n with -lambda.
+        return -lam[c.NORMAL_ROWS]
+
+    def _support_scale(self, hold: np.ndarray, full: np.ndarray) -> float:
+        f_hold, f_full = self.normal_forces(hold), self.normal_forces(full)
+        scale = 1.0
+        for fh, ff in zip(f_hold, f_full, strict=True):
+            if ff < self.min_normal_force and fh > ff:
+                scale = min(scale, max(0.0, (fh - self.min_normal_force) / (fh - ff)))
+        return scale
 
     def _self_motion_reference(
         self, task: Task, state: TaskState, xdot: np.ndarray, metric: np.ndarray, rank: int
@@ -128,10 +168,10 @@ class WholeBodyController:
         self._prev_phi, self._prev_rank = proj, rank
         return self_motion_acceleration(proj, proj_dot, error, xdot, gains)
 
-    def _limit(self, tau: np.ndarray, reports: tuple[LevelReport, ...]) -> ControlOutput:
+    def _limit(self, tau: np.ndarray, reports: tuple[LevelReport, ...], scale: float) -> ControlOutput:
         if not np.all(np.isfinite(tau)):
             held = self._last_tau.copy()
-            return ControlOutput(held, tau, np.abs(held) >= self.limits, reports, valid=False)
+            return ControlOutput(held, tau, np.abs(held) >= self.limits, reports, valid=False, support_scale=0.0)
         clipped = np.minimum(np.maximum(tau, -self.limits), self.limits)
         self._last_tau = clipped
-        return ControlOutput(clipped, tau, clipped != tau, reports, valid=True)
+        return ControlOutput(clipped, tau, clipped != tau, reports, valid=True, support_scale=scale)

@@ -3,8 +3,12 @@
 ControlCore owns the controller model's workspace, the estimator, the tasks
 (COM > hand > posture > base damping) and the controller, and turns the
 operator's Intent into drive commands without jumps:
-- enabling a drive group ramps its torque in over ENABLE_RAMP_S; disabling or
-  an e-stop drops it at once (the drives' brakes and dynamic braking take over);
+- enabling the upper body ramps its torque in over ENABLE_RAMP_S while every
+  task goal follows the measured coordinate (the law only holds and damps);
+  then the goals glide to their targets. Enabling the base hands the wheels'
+  load from their brakes to the drives in one tick (the hold torque the brakes
+  were carrying, so nothing moves). Disabling or an e-stop drops the torque at
+  once: the drives' brakes and dynamic braking take over;
 - hand goals move at most GOAL_SPEED toward a new goal, gains glide to new
   values with time constant GAIN_TAU_S, and a change of hand mode starts the
   new task at the hand's current coordinate (bumpless);
@@ -29,7 +33,7 @@ from control_core.intent import HandMode, Intent, IntentBox
 from control_core.tasks import NOMINAL_POSTURE, BaseTask, ComTask, Gains, HandGuideTask, HandWorldTask, PostureTask
 from models.controller_model import ControllerModel
 
-ENABLE_RAMP_S = 0.5
+ENABLE_RAMP_S = 0.3
 # How fast task goals follow their targets (and glide in after enabling).
 GOAL_SPEED = 0.5  # m/s, hand
 COM_GOAL_SPEED = 0.1  # m/s
@@ -77,7 +81,7 @@ class ControlCore:
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
         )
-        self._ramp = np.zeros(12)  # 0..1 per drive
+        self._ramp = 0.0  # 0..1, the upper body's torque ramp
         self._invalid_s = 0.0
         self._held_world_goal = np.zeros(3)
         self._intent = intent
@@ -94,8 +98,11 @@ class ControlCore:
         return [self.com, self._hand_task(), self.posture, self.base]
 
     # -- intent to task settings ----------------------------------------------
-    def _apply_intent(self, intent: Intent, active: bool) -> None:
-        """Task goals, gains and modes for this tick; `active`: the whole-body law runs."""
+    def _apply_intent(self, intent: Intent, active: bool, ramped: bool) -> None:
+        """Task goals, gains and modes for this tick.
+
+        active: the whole-body law runs; ramped: its enable ramp is complete.
+        """
         switched = intent.hand_mode is not self._hand_mode
         self._hand_mode = intent.hand_mode
         hand = self._hand_task()
@@ -103,12 +110,13 @@ class ControlCore:
             self.controller.tasks = self._tasks()
             self._held_world_goal = self.world_hand.evaluate(self.dyn).x
             hand.set_goal(hand.evaluate(self.dyn).x)  # bumpless
-        if not active:
-            # While the law is off every goal sits on the current coordinate, so
-            # enabling starts from zero error and glides to the targets.
+        if not ramped:
+            # While the law is off or ramping in, every goal sits on the current
+            # coordinate, so enabling starts from zero error and glides to the targets.
             for task in (self.com, hand, self.posture):
                 task.set_goal(task.evaluate(self.dyn).x)
             self._held_world_goal = self.world_hand.evaluate(self.dyn).x
+            self._glide_gains(intent)
             return
         hand_target = intent.hand_goal
         if hand_target is None:
@@ -122,6 +130,9 @@ class ControlCore:
             dist = float(np.linalg.norm(step))
             limit = speed * self.dt
             task.set_goal(target if dist <= limit else task.goal + step * (limit / dist))
+        self._glide_gains(intent)
+
+    def _glide_gains(self, intent: Intent) -> None:
         alpha = 1.0 - math.exp(-self.dt / GAIN_TAU_S)
         for t, target in (
             (self.com, intent.com_gains),
@@ -150,7 +161,8 @@ class ControlCore:
         """Phase 2: the drive commands for the estimated state."""
         intent = self._intent
         active = intent.upper_body_enabled and not intent.estop
-        self._apply_intent(intent, active)
+        self._ramp = min(self._ramp + self.dt / ENABLE_RAMP_S, 1.0) if active else 0.0
+        self._apply_intent(intent, active, ramped=self._ramp >= 1.0)
         enable = np.zeros(12, bool)
         if not intent.estop:
             enable[UPPER] = intent.upper_body_enabled
@@ -162,8 +174,8 @@ class ControlCore:
         self._invalid_s = 0.0 if out.valid else self._invalid_s + self.dt
         if self._invalid_s >= FAULT_HOLD_S:
             enable[:] = False
-        self._ramp = np.where(enable, np.minimum(self._ramp + self.dt / ENABLE_RAMP_S, 1.0), 0.0)
-        tau = out.tau * self._ramp
+        tau = np.where(enable, out.tau, 0.0)
+        tau[UPPER] *= self._ramp
         return DriveCommand(torque=tau, enable=enable), self._report(fb, est, out, tau, enable)
 
     def _hold_base(self, fb: BusFeedback) -> ControlOutput:

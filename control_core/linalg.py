@@ -48,3 +48,13 @@ def range_projector(a: np.ndarray) -> np.ndarray:
     keep = s > RANK_RTOL * max(float(s[-1]), 1e-300)
     v = vecs[:, keep]
     return v @ v.T
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors; np.cross costs ~20 us a call, this ~1 us."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """[w]x (3, 3), so that skew(w) @ b = w x b."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_core.constraints import skew
 from control_core.dynamics import RobotDynamics
 from control_core.errors import ConfigError
+from control_core.linalg import cross3, skew
 
 
 @dataclass(frozen=True)
@@ -102,7 +102,7 @@ class ComTask(Task):
         jw_base = dyn.base_jacobian()[3:]
         _, w = dyn.base_velocity()
         _, alpha = dyn.base_drift()
-        n_ddot = np.cross(alpha, n) + np.cross(w, np.cross(w, n))
+        n_ddot = cross3(alpha, n) + cross3(w, cross3(w, n))
         wheels = dyn.cm.wheels
         centroid = np.zeros(3)
         j_centroid = np.zeros((3, dyn.nv))
@@ -143,7 +143,7 @@ def _heading(rot: np.ndarray, w: np.ndarray, alpha: np.ndarray, jw_base: np.ndar
     a, b, c = r0
     rho2 = a * a + b * b
     g = np.array([-c * a, -c * b, rho2]) / rho2
-    da, db, dc = np.cross(w, r0)
+    da, db, dc = cross3(w, r0)
     drho2 = 2 * (a * da + b * db)
     g_dot = np.array(
         [-(dc * a + c * da) / rho2 + c * a * drho2 / rho2**2, -(dc * b + c * db) / rho2 + c * b * drho2 / rho2**2, 0.0]
@@ -191,8 +191,8 @@ class HandGuideTask(Task):
         a_hand, _ = dyn.frame_drift(frame)
         a_base, alpha = dyn.base_drift()
         r_dot = v_hand - v_base
-        relative = r_dot - np.cross(w, r)
-        drift = rot.T @ (a_hand - a_base - np.cross(alpha, r) - np.cross(w, r_dot) - np.cross(w, relative))
+        relative = r_dot - cross3(w, r)
+        drift = rot.T @ (a_hand - a_base - cross3(alpha, r) - cross3(w, r_dot) - cross3(w, relative))
         return TaskState(x=rot.T @ r, jacobian=jacobian, drift=drift)
 
 
