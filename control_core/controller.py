@@ -111,32 +111,43 @@ class WholeBodyController:
             xdot = state.jacobian @ dyn.v
             j_prec = j_star @ null
             metric = j_prec @ phi @ j_prec.T
-            lam, rank = psd_pinv(metric, task.singular_threshold)
+            # Scale of the task unprojected: trace(J* phi* J*^T), to tell round-off from room.
+            scale = float(np.sum(j_star * (j_star @ phi)))
+            lam, rank = psd_pinv(metric, task.singular_threshold, scale)
             if self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
                 a_ref = self._self_motion_reference(task, state, xdot, metric, rank)
             else:
                 a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
             null = null - phi @ j_prec.T @ lam @ j_prec
-            levels.append((j_star, c, j_prec, lam))
+            levels.append((j_star, c, j_prec, lam, task.yields))
             refs.append(a_ref)
             reports.append(LevelReport(task.name, state.x - task.goal, xdot, a_ref, rank))
-        tau = self._torques(levels, refs)
+        tau, hold = self._torques(levels, refs)
         scale = 1.0
         if self.min_normal_force is not None:
             # The law is affine in the references: between holding every task's
             # acceleration at zero and the full references, take the largest step
             # that keeps every wheel pressed on the ground.
-            hold = self._torques(levels, [np.zeros_like(r) for r in refs])
             scale = self._support_scale(hold, tau)
             tau = hold + scale * (tau - hold)
         return self._limit(tau, tuple(reports), scale)
 
-    def _torques(self, levels: list, refs: list[np.ndarray]) -> np.ndarray:
+    def _torques(self, levels: list, refs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """The law's torque (12,) and the hold torque (12,): the same with every reference zero.
+
+        A yielding level cancels only the hold part of the higher levels' torque
+        (so gravity and the other biases are compensated once), not the part
+        their references add: the higher tasks may move it.
+        """
         phi = self.cons.phi
         tau = np.zeros(self.cons.n_act)
-        for (j_star, c, j_prec, lam), a_ref in zip(levels, refs, strict=True):
-            tau = tau + j_prec.T @ (lam @ (a_ref + c - j_star @ (phi @ tau)))
-        return tau
+        hold = np.zeros(self.cons.n_act)
+        for (j_star, c, j_prec, lam, yields), a_ref in zip(levels, refs, strict=True):
+            hold_effect = j_star @ (phi @ hold)
+            cancel = hold_effect if yields else j_star @ (phi @ tau)
+            tau = tau + j_prec.T @ (lam @ (a_ref + c - cancel))
+            hold = hold + j_prec.T @ (lam @ (c - hold_effect))
+        return tau, hold
 
     def normal_forces(self, tau: np.ndarray) -> np.ndarray:
         """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,)."""

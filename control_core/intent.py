@@ -41,9 +41,9 @@ class Intent:
     hand_mode: HandMode = HandMode.GUIDE
     hand_goal: np.ndarray | None = None
     com_gains: Gains = field(default_factory=lambda: Gains(120.0, 22.0))
-    hand_gains: Gains = field(default_factory=lambda: Gains(40.0, 12.0))
+    hand_gains: Gains = field(default_factory=lambda: Gains(400.0, 40.0))
     posture_gains: Gains = field(default_factory=lambda: Gains(30.0, 11.0))
-    base_damping: float = 6.0  # 1/s, damping of base translation left free by the tasks
+    base_damping: float = 0.5  # 1/s, damping of base translation left free by the tasks
     posture_mode: PostureMode = PostureMode.SELF_MOTION
 
     def __post_init__(self) -> None:

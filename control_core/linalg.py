@@ -27,14 +27,18 @@ def spd_inverse(a: np.ndarray) -> np.ndarray:
     return inv_lower.T @ inv_lower
 
 
-def psd_pinv(a: np.ndarray, threshold: float = 0.0) -> tuple[np.ndarray, int]:
+def psd_pinv(a: np.ndarray, threshold: float = 0.0, scale: float = 0.0) -> tuple[np.ndarray, int]:
     """Damped pseudo-inverse of a symmetric PSD matrix and its numerical rank.
 
     inv(s) = s / (s^2 + lam^2), lam^2 = (t s_max)^2 - s^2 below t s_max (t = threshold), else 0.
+    scale: the size the matrix would have unprojected (e.g. a task's metric before
+    the higher levels' null space): a level the higher ones leave no room at all
+    has only round-off eigenvalues, which must count as zero however they compare
+    with each other.
     """
     s, vecs = np.linalg.eigh(a)
     s_max = max(float(s[-1]), 1e-300)
-    keep = s > RANK_RTOL * s_max
+    keep = s > RANK_RTOL * max(s_max, scale)
     kept = s[keep]
     lam2 = np.maximum((threshold * s_max) ** 2 - kept**2, 0.0)
     s_inv = np.zeros_like(s)

@@ -49,12 +49,16 @@ class Task(ABC):
     a far goal (or a limp arm being enabled) asks for a bounded acceleration.
     singular_threshold: relative eigenvalue of the level's metric below which
     its inverse is damped (control_core.linalg.psd_pinv).
+    yields: False (the strict hierarchy) makes the level cancel whatever the
+    higher levels' torques do to its coordinate; True makes it an impedance that
+    adds its own force and lets the higher levels move it.
     """
 
     name: str
     dim: int
     max_error: float = np.inf
     singular_threshold: float = 0.0
+    yields: bool = False
 
     def __init__(self, goal: np.ndarray, gains: Gains) -> None:
         self.goal = self._checked_goal(goal)
@@ -226,12 +230,14 @@ class BaseTask(Task):
 
     With kp = 0 it only damps what the other tasks leave free: in guide mode the
     base can translate and turn under a fixed upper body without changing the
-    COM, hand or posture coordinates. (psi is not wrapped: use kp = 0, or goals
-    near the current heading.)
+    COM, hand or posture coordinates. It yields: as a strict level it would
+    cancel the push that the hand task's reaction gives the base, and the base
+    would not follow the hand. (psi is not wrapped: use kp = 0, or goals near
+    the current heading.)
     """
 
     name, dim = "base", 3
-    singular_threshold = 1e-4
+    singular_threshold, yields = 1e-4, True
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         rot = dyn.base_rotation()

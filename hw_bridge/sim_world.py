@@ -18,6 +18,7 @@ import numpy as np
 import models
 from control_core.backend import BusFeedback
 from models.brakes import DriveBrakes
+from models.drive_check import wheel_index_of_geoms
 from models.mjcf_builder import ACTUATED_JOINTS
 from models.parameters import load_parameters
 
@@ -66,6 +67,11 @@ class SimWorld:
         self._rng = np.random.default_rng(seed)
         self._applied = np.zeros(12)
         self.hand_body = self.model.site("hand").id
+        self._base_body = self.model.body("base").id
+        self._wheel_bodies = [self.model.body(f"{w}_link").id for w in ACTUATED_JOINTS[:3]]
+        self._wheel_of_geom = wheel_index_of_geoms(self.model)
+        self._hip_q = self.model.jnt_qposadr[self.model.joint("hip").id]
+        self._thorax_q = self.model.jnt_qposadr[self.model.joint("thorax").id]
         mujoco.mj_forward(self.model, self.data)
 
     # -- drives ----------------------------------------------------------------
@@ -126,3 +132,38 @@ class SimWorld:
 
     def hand_position(self) -> np.ndarray:
         return self.data.site_xpos[self.hand_body].copy()
+
+    def hand_velocity(self) -> np.ndarray:
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self.hand_body, vel, 0)
+        return vel[3:]
+
+    def wheel_normal_forces(self) -> np.ndarray:
+        """Ground-truth normal force (3,) N of each wheel: the sum over its rollers' contacts."""
+        forces = np.zeros(3)
+        frame = np.zeros(6)
+        for i in range(self.data.ncon):
+            contact = self.data.contact[i]
+            wheel = max(self._wheel_of_geom[contact.geom1], self._wheel_of_geom[contact.geom2])
+            if wheel >= 0:
+                mujoco.mj_contactForce(self.model, self.data, i, frame)
+                forces[wheel] += frame[0]
+        return forces
+
+    def wheel_slip(self) -> np.ndarray:
+        """Ground-truth slip velocity (3,) m/s of each wheel's contact point along its rolling direction."""
+        base = self.data.xmat[self._base_body].reshape(3, 3)
+        n = base[:, 2]
+        slip = np.zeros(3)
+        vel = np.zeros(6)
+        for i, body in enumerate(self._wheel_bodies):
+            mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, body, vel, 0)
+            axle = self.data.xmat[body].reshape(3, 3)[:, 2]
+            u = np.cross(n, axle)
+            u /= np.linalg.norm(u)
+            slip[i] = u @ (vel[3:] + np.cross(vel[:3], -self._wheel_radius * n))
+        return slip
+
+    def biarticular_error(self) -> float:
+        """Ground-truth |q_thorax - q_hip| (rad)."""
+        return abs(float(self.data.qpos[self._thorax_q] - self.data.qpos[self._hip_q]))

@@ -61,7 +61,7 @@ def load(scene: str) -> tuple[mujoco.MjModel, mujoco.MjData]:
     return model, data
 
 
-def _wheel_of_geom(model: mujoco.MjModel) -> np.ndarray:
+def wheel_index_of_geoms(model: mujoco.MjModel) -> np.ndarray:
     """(ngeom,) wheel index 0..2 of each roller geom, -1 for any other geom."""
     out = np.full(model.ngeom, -1)
     for i, joint in enumerate(WHEEL_JOINTS):
@@ -77,7 +77,7 @@ def drive_over(scene: str, speed: float = 0.3, past_ramp: float = 0.6, max_time:
     servo = JointServo(model, data, load_parameters().base.wheel_radius)
     servo.twist = BaseTwist(vx=speed)
     goal_x = (terrain.ramp_end_x if terrain.has_ramp else 0.0) + past_ramp
-    wheel_of_geom = _wheel_of_geom(model)
+    wheel_of_geom = wheel_index_of_geoms(model)
     chassis = model.geom("chassis").id
     base = model.body("base").id
     airtime = np.zeros(3)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -26,6 +27,18 @@ def _drive(args: argparse.Namespace) -> int:
     return 1 if r.tipped else 0
 
 
+def _scenario(args: argparse.Namespace) -> int:
+    from workstation.scenarios import run_scenario
+
+    results = run_scenario(args.name, speed=args.speed, out=args.out)
+    for m in results:
+        print(f"{m['scenario']}: wrote {args.out}")
+        for key, value in m.items():
+            if key not in ("phases", "scenario"):
+                print(f"  {key:<32}{value}")
+    return 1 if any(m["tipped"] for m in results) else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="workstation", description="Dreamer teleoperation workstation")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -36,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--scene", choices=models.SCENE_NAMES, default="slope8")
     drive.add_argument("--speed", type=float, default=0.35, help="base speed, m/s (0 < speed <= 1)")
     drive.set_defaults(run=_drive)
+    scenario = sub.add_parser("scenario", help="run a headless closed-loop scenario of the whole-body controller")
+    scenario.add_argument("name", choices=("slope-guide", "slope-goal", "stand"))
+    scenario.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out)")
+    scenario.add_argument("--speed", type=float, default=0.35, help="lead speed along the ground, m/s (default 0.35)")
+    scenario.set_defaults(run=_scenario)
     return parser
 
 
@@ -46,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--speed {args.speed}: expected 0 < speed <= 1 m/s")
     try:
         return args.run(args)
-    except models.ModelError as exc:
+    except (models.ModelError, ValueError) as exc:
         print(f"workstation: {exc}", file=sys.stderr)
         return 2
 

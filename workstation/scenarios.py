@@ -1,0 +1,338 @@
+"""Headless closed-loop scenarios: the paper's slope experiment and its companions.
+
+Each scenario runs the control core unpaced against the simulated robot,
+scripts the operator (enable flags, a gripping hand or a dragged goal), records
+one row per control tick and writes metrics.json, trajectory.npz and
+report.png. Ground truth (MuJoCo) is recorded for the metrics only; the
+controller sees nothing but bus feedback.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import models
+from control_core.backend import Backend
+from control_core.core import ControlCore, TickReport
+from control_core.dynamics import RobotDynamics
+from control_core.intent import HandMode, IntentBox
+from control_core.loop import ControlLoop
+from control_core.tasks import ComTask, Gains
+from hw_bridge.direct import DirectBackend
+from hw_bridge.sim_world import SimWorld
+from models.controller_model import build_controller_model
+from models.state_conversion import StateMap
+from workstation.operator import Grip, GuidePath
+
+PERIOD_S = 1e-3
+UPPER_ON_S, BASE_ON_S, LEAD_S = 2.0, 3.0, 5.0
+TRAVEL_M = 0.9  # along the slope
+PAUSE_S = 1.5
+SETTLE_S = 2.0
+MAX_TIME_S = 60.0
+SCENARIOS = ("slope-guide", "slope-goal", "stand")
+
+
+class ScenarioError(ValueError):
+    """A scenario name or setting out of range."""
+
+
+@dataclass
+class Phase:
+    name: str
+    start_s: float
+    end_s: float = math.nan
+
+
+@dataclass
+class Recorder:
+    """Rows of one run; arrays are built at the end."""
+
+    rows: dict[str, list] = field(default_factory=dict)
+
+    def add(self, **values) -> None:
+        for k, v in values.items():
+            self.rows.setdefault(k, []).append(np.copy(v))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.array(v) for k, v in self.rows.items()}
+
+
+class ScenarioRun:
+    """One scripted run on one scene."""
+
+    def __init__(self, scene: str, start_x: float = 0.0, backend_factory: Callable[[SimWorld], Backend] | None = None):
+        self.world = SimWorld(scene, PERIOD_S)
+        if start_x:
+            self.world.place_base(start_x)
+        self.terrain = models.terrain(scene)
+        self.backend = (backend_factory or DirectBackend)(self.world)
+        self.cm = build_controller_model()
+        self.intents = IntentBox()
+        self.core = ControlCore(self.cm, PERIOD_S, self.intents, self.world.data.qpos[0:3].copy())
+        self.loop = ControlLoop(self.backend, self.core, PERIOD_S, paced=False)
+        self.rec = Recorder()
+        self.phases: list[Phase] = []
+        self._truth = RobotDynamics(self.cm)
+        self._truth_com = ComTask(np.zeros(2), Gains(0.0, 0.0))
+        self._map = StateMap(self.world.model, self.cm.model)
+        self.grip_force = np.zeros(3)
+        self.grip_point = np.full(3, np.nan)
+
+    def phase(self, name: str) -> None:
+        t = self.world.data.time
+        if self.phases:
+            self.phases[-1].end_s = t
+        self.phases.append(Phase(name, t))
+
+    def truth_com_error(self) -> np.ndarray:
+        d = self.world.data
+        self._truth.set_configuration(self._map.q_to_pin(d.qpos))
+        self._truth.set_velocity(self._map.v_to_pin(d.qpos, d.qvel))
+        return self._truth_com.evaluate(self._truth).x
+
+    def base_travel(self) -> float:
+        """Distance (m) along the ground from the ramp's foot to the base (0 before it)."""
+        return arc_length(self.terrain, self.terrain.ramp_start_x, float(self.world.data.qpos[0]))
+
+    def tick(self) -> TickReport:
+        report = self.loop.tick()
+        w = self.world
+        self.rec.add(
+            time=w.data.time,
+            qpos=w.data.qpos,
+            q_est=report.q,
+            v_est=report.v,
+            tau=report.tau,
+            saturated=report.saturated.any(),
+            com_error=self.truth_com_error(),
+            com_error_ctrl=report.com_error,
+            hand_error=report.hand_error,
+            posture_error=report.posture_error,
+            hand=w.hand_position(),
+            grip=self.grip_point,
+            grip_force=self.grip_force,
+            normal_force=w.wheel_normal_forces(),
+            slip=w.wheel_slip(),
+            biart=w.biarticular_error(),
+            enable=report.enable,
+        )
+        return report
+
+    def run_until(self, done: Callable[[], bool], each: Callable[[], None] | None = None) -> None:
+        while not done() and self.world.data.time < MAX_TIME_S:
+            if each is not None:
+                each()
+            self.tick()
+
+    def wait(self, seconds: float, each: Callable[[], None] | None = None) -> None:
+        end = self.world.data.time + seconds - 1e-9
+        self.run_until(lambda: self.world.data.time >= end, each)
+
+
+def arc_length(terrain, x0: float, x1: float, step: float = 0.01) -> float:
+    """Length (m) of the ground profile from x0 to x1 (0 if x1 <= x0)."""
+    if x1 <= x0:
+        return 0.0
+    xs = np.linspace(x0, x1, max(2, int((x1 - x0) / step) + 1))
+    zs = np.array([terrain.height(x) for x in xs])
+    return float(np.sum(np.hypot(np.diff(xs), np.diff(zs))))
+
+
+# -- the scenarios ---------------------------------------------------------------
+def _power_up(run: ScenarioRun) -> None:
+    run.phase("disabled")
+    run.wait(UPPER_ON_S)
+    run.intents.update(upper_body_enabled=True)
+    run.phase("upper body on")
+    run.wait(BASE_ON_S - UPPER_ON_S)
+    run.intents.update(base_enabled=True)
+    run.phase("base on")
+    run.wait(LEAD_S - BASE_ON_S)
+
+
+def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> None:
+    """Lead the hand up the ramp until the base travelled TRAVEL_M along it, pause, lead back."""
+    world = run.world
+    path = GuidePath(run.terrain, world.hand_position(), speed)
+    grip = Grip()
+
+    def operate() -> None:
+        point, velocity = path.step(PERIOD_S)
+        run.grip_point = point
+        if mode is HandMode.GUIDE:
+            run.grip_force = grip.force(point, velocity, world.hand_position(), world.hand_velocity())
+            world.apply_hand_force(run.grip_force)
+        else:
+            run.intents.update(hand_goal=point)
+
+    path.direction = 1
+    run.phase("lead up")
+    run.run_until(lambda: run.base_travel() >= TRAVEL_M, operate)
+    path.direction = 0
+    run.phase("pause")
+    run.wait(PAUSE_S, operate)
+    path.direction = -1
+    run.phase("lead down")
+    run.run_until(lambda: path.x <= path.start[0], operate)
+    path.direction = 0
+    run.phase("settle")
+    run.wait(SETTLE_S, operate)
+    run.phase("end")
+
+
+def slope_guide(speed: float) -> ScenarioRun:
+    run = ScenarioRun("slope8")
+    _power_up(run)
+    _lead(run, speed, HandMode.GUIDE)
+    return run
+
+
+def slope_goal(speed: float) -> ScenarioRun:
+    run = ScenarioRun("slope8")
+    run.intents.update(hand_mode=HandMode.GOAL)
+    _power_up(run)
+    _lead(run, speed, HandMode.GOAL)
+    return run
+
+
+def stand(scene: str, start_x: float, seconds: float = 20.0) -> ScenarioRun:
+    run = ScenarioRun(scene, start_x)
+    run.intents.update(upper_body_enabled=True, base_enabled=True)
+    run.phase("settle")
+    run.wait(1.0)
+    run.phase("stand")
+    run.wait(seconds)
+    run.phase("end")
+    return run
+
+
+# -- metrics and outputs ------------------------------------------------------------
+def _phase_mask(t: np.ndarray, phases: list[Phase], names: tuple[str, ...]) -> np.ndarray:
+    mask = np.zeros(len(t), bool)
+    for p in phases:
+        if p.name in names:
+            mask |= (t >= p.start_s) & (t < (p.end_s if not math.isnan(p.end_s) else np.inf))
+    return mask
+
+
+def metrics(run: ScenarioRun, name: str) -> dict:
+    a = run.rec.arrays()
+    t = a["time"]
+    phases = run.phases
+    driven = _phase_mask(t, phases, ("lead up", "pause", "lead down"))
+    if not driven.any():
+        driven = _phase_mask(t, phases, ("stand",))
+    base_on = t >= next((p.start_s for p in phases if p.name in ("base on", "settle")), 0.0)
+    com = np.linalg.norm(a["com_error"], axis=1)
+    travel = max(arc_length(run.terrain, run.terrain.ramp_start_x, x) for x in a["qpos"][:, 0])
+    dt = np.diff(t, prepend=t[0] - PERIOD_S)
+    speed = np.linalg.norm(np.gradient(a["qpos"][:, 0:3], t, axis=0), axis=1)
+    stats = run.loop.stats()
+    hand_err = np.linalg.norm(np.nan_to_num(a["hand_error"]), axis=1)
+    posture = a["posture_error"][-1]
+    m = {
+        "scenario": name,
+        "path": "direct",
+        "com_error_max_m": float(com[driven].max()),
+        "com_error_rms_m": float(np.sqrt(np.mean(com[driven] ** 2))),
+        "hand_error_max_m": float(hand_err[driven].max()),
+        "posture_error_final": float(np.linalg.norm(np.nan_to_num(posture))),
+        "base_travel_m": travel,
+        "base_speed_mean_mps": float(np.sum(speed[driven] * dt[driven]) / max(np.sum(dt[driven]), 1e-9)),
+        "min_wheel_normal_force_n": float(a["normal_force"][base_on].min()),
+        "biart_error_max_rad": float(a["biart"].max()),
+        "wheel_slip_rms_mps": float(np.sqrt(np.mean(a["slip"][base_on] ** 2))),
+        "torque_saturation_ratio": float(np.mean(a["saturated"])),
+        "deadline_miss_ratio": stats.miss_ratio,
+        "realtime_factor": stats.realtime_factor,
+        "base_drift_m": float(np.linalg.norm(a["qpos"][driven][-1, 0:2] - a["qpos"][driven][0, 0:2])),
+        "tipped": bool(np.any(np.abs(a["qpos"][:, 4:6]).max(axis=1) > math.sin(math.radians(25) / 2))),
+        "model_path": str(run.world.scene_path),
+        "phases": [asdict(p) for p in phases],
+        "control_step_median_us": 1e6 * (stats.phases["estimate"].median_s + stats.phases["control"].median_s),
+    }
+    if name == "slope-goal":
+        ends = [p.end_s for p in phases if p.name in ("lead up", "pause", "lead down", "settle")]
+        err = np.linalg.norm(a["hand"] - a["grip"], axis=1)
+        m["hand_goal_error_at_phase_ends_m"] = [float(err[np.searchsorted(t, e) - 1]) for e in ends]
+    return m
+
+
+def write_outputs(run: ScenarioRun, m: dict, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    np.savez_compressed(out / "trajectory.npz", **run.rec.arrays())
+    _report(run, m, out / "report.png")
+
+
+def _report(run: ScenarioRun, m: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    a = run.rec.arrays()
+    t = a["time"]
+    fig, axes = plt.subplots(5, 1, figsize=(9, 11), sharex=True)
+    axes[0].plot(t, a["hand"][:, 0], label="hand x")
+    axes[0].plot(t, a["hand"][:, 2], label="hand z")
+    axes[0].plot(t, a["grip"][:, 0], "--", label="grip / goal x")
+    axes[0].set_ylabel("hand (m)")
+    axes[1].plot(t, 1e3 * a["com_error"][:, 0], label="x (heading)")
+    axes[1].plot(t, 1e3 * a["com_error"][:, 1], label="y")
+    axes[1].set_ylabel("COM error (mm)")
+    axes[2].plot(t, np.linalg.norm(np.nan_to_num(a["posture_error"]), axis=1))
+    axes[2].set_ylabel("posture error (rad)")
+    axes[3].plot(t, a["qpos"][:, 0], label="base x")
+    axes[3].plot(t, a["qpos"][:, 2], label="base z")
+    axes[3].set_ylabel("base (m)")
+    speed = np.linalg.norm(np.gradient(a["qpos"][:, 0:3], t, axis=0), axis=1)
+    axes[4].plot(t, speed)
+    axes[4].set_ylabel("base speed (m/s)")
+    axes[4].set_xlabel("time (s)")
+    colours = ["#eeeeee", "#e0ecf8", "#fdf0d5", "#e3f4e1", "#f6e1e1", "#ece1f6", "#f0f0f0"]
+    for ax in axes:
+        for i, p in enumerate(run.phases):
+            end = p.end_s if not math.isnan(p.end_s) else t[-1]
+            ax.axvspan(p.start_s, end, color=colours[i % len(colours)], zorder=0)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right", fontsize=8)
+    for p in run.phases:
+        axes[0].text(p.start_s, axes[0].get_ylim()[1], p.name, fontsize=7, va="top")
+    fig.suptitle(
+        f"{m['scenario']}: COM error max {1e3 * m['com_error_max_m']:.1f} mm, "
+        f"travel {m['base_travel_m']:.2f} m, min wheel load {m['min_wheel_normal_force_n']:.0f} N"
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def run_scenario(name: str, speed: float = 0.35, out: Path | None = None) -> list[dict]:
+    """Run a scenario; returns its metrics (two sets for `stand`) and writes outputs under out."""
+    if name not in SCENARIOS:
+        raise ScenarioError(f"scenario {name!r}: expected one of {', '.join(SCENARIOS)}")
+    if not (0.05 <= speed <= 1.0):
+        raise ScenarioError(f"--speed {speed}: expected 0.05 <= speed <= 1.0 m/s")
+    if name == "stand":
+        terrain = models.terrain("slope8")
+        mid = (terrain.ramp_start_x + terrain.ramp_end_x) / 2
+        runs = [("stand-flat", stand("flat", 0.0)), ("stand-ramp", stand("slope8", mid))]
+    else:
+        runs = [(name, (slope_guide if name == "slope-guide" else slope_goal)(speed))]
+    results = []
+    for label, run in runs:
+        m = metrics(run, label if name != "stand" else "stand")
+        m["scenario"] = label
+        if out is not None:
+            write_outputs(run, m, out / label if name == "stand" else out)
+        results.append(m)
+    return results
