@@ -179,6 +179,11 @@ class WholeBodyController:
         self._prev_phi, self._prev_rank = proj, rank
         return self_motion_acceleration(proj, proj_dot, error, xdot, gains)
 
+    def held(self) -> ControlOutput:
+        """The last valid torque, flagged invalid: for a tick whose inputs could not be used."""
+        held = self._last_tau.copy()
+        return ControlOutput(held, held, np.abs(held) >= self.limits, (), valid=False, support_scale=0.0)
+
     def _limit(self, tau: np.ndarray, reports: tuple[LevelReport, ...], scale: float) -> ControlOutput:
         if not np.all(np.isfinite(tau)):
             held = self._last_tau.copy()

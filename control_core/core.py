@@ -11,10 +11,11 @@ operator's Intent into drive commands without jumps:
   once: the drives' brakes and dynamic braking take over;
 - hand goals move at most GOAL_SPEED toward a new goal, gains glide to new
   values with time constant GAIN_TAU_S, and a change of hand mode starts the
-  new task at the hand's current coordinate (bumpless);
+  new task at the hand's current coordinate, and the torque blends from the old
+  law's over CROSSFADE_S (the same for a change of posture law);
 - while the base is disabled its braked wheels are constraints of the model;
-- a non-finite law holds the previous torque; if that lasts FAULT_HOLD_S, every
-  drive is disabled.
+- a non-finite law, or a cycle of non-finite feedback, holds the previous
+  torque; if that lasts FAULT_HOLD_S, every drive is disabled.
 """
 
 from __future__ import annotations
@@ -38,10 +39,21 @@ ENABLE_RAMP_S = 0.3
 GOAL_SPEED = 0.5  # m/s, hand
 COM_GOAL_SPEED = 0.1  # m/s
 POSTURE_GOAL_SPEED = 0.5  # rad/s (norm over the 9 joints)
+CROSSFADE_S = 0.1  # s, blend from the old law's torque after a change of hand or posture mode
 GAIN_TAU_S = 0.05
 FAULT_HOLD_S = 0.05
 UPPER = slice(3, 12)  # waist, hip, arm in actuated order
 WHEELS = slice(0, 3)
+
+
+def feedback_is_sane(fb: BusFeedback) -> bool:
+    """Finite encoders and rates, and a unit IMU quaternion (within 10 %)."""
+    return bool(
+        np.all(np.isfinite(fb.position))
+        and np.all(np.isfinite(fb.velocity))
+        and np.all(np.isfinite(fb.imu_quat))
+        and abs(float(np.linalg.norm(fb.imu_quat)) - 1.0) < 0.1
+    )
 
 
 @dataclass(frozen=True)
@@ -85,6 +97,11 @@ class ControlCore:
         self._invalid_s = 0.0
         self._held_world_goal = np.zeros(3)
         self._intent = intent
+        self._feedback_ok = True
+        self._last_tau = np.zeros(12)
+        self._fade_from = np.zeros(12)
+        self._fade_left = 0.0
+        self._last_estimate = EstimatedState(cm.neutral(), np.zeros(cm.model.nv))
 
     def _hand_offset_at_home(self) -> np.ndarray:
         self.dyn.set_configuration(self.cm.neutral())
@@ -108,6 +125,7 @@ class ControlCore:
         hand = self._hand_task()
         if switched:
             self.controller.tasks = self._tasks()
+            self._start_crossfade()
             self._held_world_goal = self.world_hand.evaluate(self.dyn).x
             hand.set_goal(hand.evaluate(self.dyn).x)  # bumpless
         if not ramped:
@@ -144,7 +162,15 @@ class ControlCore:
             g = t.gains
             if g != target:
                 t.gains = Gains(g.kp + alpha * (target.kp - g.kp), g.kv + alpha * (target.kv - g.kv))
-        self.controller.posture_mode = intent.posture_mode
+        if intent.posture_mode is not self.controller.posture_mode:
+            self.controller.posture_mode = intent.posture_mode
+            self._start_crossfade()
+
+    def _start_crossfade(self) -> None:
+        # Another law starts: its torque differs even at zero error (other
+        # projections), so blend from the last torque sent over CROSSFADE_S.
+        self._fade_from = self._last_tau.copy()
+        self._fade_left = CROSSFADE_S
 
     # -- the tick ---------------------------------------------------------------
     def tick(self, fb: BusFeedback) -> tuple[DriveCommand, TickReport]:
@@ -155,7 +181,10 @@ class ControlCore:
         intent = self.intents.get()
         self._intent = intent  # one snapshot for the whole tick
         self.cons.set_wheels_locked(not (intent.base_enabled and not intent.estop))
-        return self.estimator.update(fb)
+        self._feedback_ok = feedback_is_sane(fb)
+        if self._feedback_ok:
+            self._last_estimate = self.estimator.update(fb)
+        return self._last_estimate
 
     def control(self, fb: BusFeedback, est: EstimatedState) -> tuple[DriveCommand, TickReport]:
         """Phase 2: the drive commands for the estimated state."""
@@ -167,7 +196,9 @@ class ControlCore:
         if not intent.estop:
             enable[UPPER] = intent.upper_body_enabled
             enable[WHEELS] = intent.base_enabled
-        if active:
+        if not self._feedback_ok:
+            out = self.controller.held()  # a malformed cycle: hold the last torque
+        elif active:
             out = self.controller.compute()
         else:
             out = self._hold_base(fb)
@@ -176,6 +207,11 @@ class ControlCore:
             enable[:] = False
         tau = np.where(enable, out.tau, 0.0)
         tau[UPPER] *= self._ramp
+        if self._fade_left > 0:
+            weight = self._fade_left / CROSSFADE_S
+            tau = np.where(enable, weight * self._fade_from + (1.0 - weight) * tau, 0.0)
+            self._fade_left -= self.dt
+        self._last_tau = tau
         return DriveCommand(torque=tau, enable=enable), self._report(fb, est, out, tau, enable)
 
     def _hold_base(self, fb: BusFeedback) -> ControlOutput:
@@ -188,13 +224,14 @@ class ControlCore:
 
     def _report(self, fb, est: EstimatedState, out: ControlOutput, tau, enable) -> TickReport:
         levels = {lvl.name: lvl.error for lvl in out.levels}
+        com_error = levels["com"] if "com" in levels else self.com.goal * np.nan
         return TickReport(
             time_s=fb.time_s,
             q=est.q,
             v=est.v,
             tau=tau,
             saturated=out.saturated,
-            com_error=levels.get("com", self.com.evaluate(self.dyn).x - self.com.goal),
+            com_error=com_error,
             hand_error=levels.get("hand", np.full(3, np.nan)),
             posture_error=levels.get("posture", np.full(9, np.nan)),
             enable=enable,

@@ -66,7 +66,8 @@ class SimWorld:
         self._noise = imu_noise or ImuNoise()
         self._rng = np.random.default_rng(seed)
         self._applied = np.zeros(12)
-        self.hand_body = self.model.site("hand").id
+        self._normal_forces = np.zeros(3)
+        self.hand_site = self.model.site("hand").id
         self._base_body = self.model.body("base").id
         self._wheel_bodies = [self.model.body(f"{w}_link").id for w in ACTUATED_JOINTS[:3]]
         self._wheel_of_geom = wheel_index_of_geoms(self.model)
@@ -87,8 +88,15 @@ class SimWorld:
         applied = np.where(self._enabled, np.clip(torque, -self.torque_limits, self.torque_limits), 0.0)
         self._applied = applied
         self.data.ctrl[self._actuator] = applied
+        # step2 then step1: after each step the kinematics and the position and
+        # velocity sensors describe the new state, so the IMU and the encoders
+        # are sampled at the same instant (the accelerometer is one step old).
         for _ in range(self.substeps):
-            mujoco.mj_step(self.model, self.data)
+            mujoco.mj_step2(self.model, self.data)
+            # Contact forces belong to the contacts of the step just solved: read
+            # them before step1 rebuilds the contact list for the new state.
+            self._normal_forces = self._contact_normal_forces()
+            mujoco.mj_step1(self.model, self.data)
 
     def feedback(self) -> BusFeedback:
         """What the drives and the IMU report now."""
@@ -124,22 +132,25 @@ class SimWorld:
 
     def apply_hand_force(self, force: np.ndarray) -> None:
         """A world force (3,) N at the hand site, e.g. an operator's grip (held until changed)."""
-        body = self.model.site_bodyid[self.hand_body]
-        point = self.data.site_xpos[self.hand_body]
+        body = self.model.site_bodyid[self.hand_site]
+        point = self.data.site_xpos[self.hand_site]
         torque = np.cross(point - self.data.xipos[body], force)
         self.data.xfrc_applied[body, :3] = force
         self.data.xfrc_applied[body, 3:] = torque
 
     def hand_position(self) -> np.ndarray:
-        return self.data.site_xpos[self.hand_body].copy()
+        return self.data.site_xpos[self.hand_site].copy()
 
     def hand_velocity(self) -> np.ndarray:
         vel = np.zeros(6)
-        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self.hand_body, vel, 0)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self.hand_site, vel, 0)
         return vel[3:]
 
     def wheel_normal_forces(self) -> np.ndarray:
-        """Ground-truth normal force (3,) N of each wheel: the sum over its rollers' contacts."""
+        """Ground-truth normal force (3,) N of each wheel over the last step: the sum over its rollers' contacts."""
+        return self._normal_forces.copy()
+
+    def _contact_normal_forces(self) -> np.ndarray:
         forces = np.zeros(3)
         frame = np.zeros(6)
         for i in range(self.data.ncon):

@@ -32,12 +32,19 @@ class Grip:
 
 
 class GuidePath:
-    """A grip point moving along world x at a set speed (m/s, along the ground), at a constant height over it."""
+    """A grip point moving along world x at a set speed (m/s, along the ground).
 
-    def __init__(self, terrain: Terrain, start: np.ndarray, speed: float) -> None:
+    It keeps its height over the ground under the robot, `lead` metres behind
+    the grip (the hand's reach ahead of the base): an operator walking beside
+    the robot holds the hand at the same height above the floor the robot is
+    on, and does not lift it before the robot reaches the ramp.
+    """
+
+    def __init__(self, terrain: Terrain, start: np.ndarray, speed: float, lead: float = 0.0) -> None:
         self.terrain = terrain
         self.start = np.array(start, dtype=float)
-        self.clearance = self.start[2] - terrain.height(self.start[0])
+        self.lead = lead
+        self.clearance = self.start[2] - terrain.height(self.start[0] - lead)
         self.speed = speed
         self.x = float(self.start[0])
         self.direction = 0  # +1 forward, -1 back, 0 still
@@ -46,9 +53,9 @@ class GuidePath:
         """Advance by dt; the grip point (3,) m and its velocity (3,) m/s."""
         before = self.point()
         # speed is along the ground: dx = v dt cos(slope), cos(slope) = n_z
-        self.x += self.direction * self.speed * dt * self.terrain.normal(self.x)[2]
+        self.x += self.direction * self.speed * dt * self.terrain.normal(self.x - self.lead)[2]
         after = self.point()
         return after, (after - before) / dt
 
     def point(self) -> np.ndarray:
-        return np.array([self.x, self.start[1], self.terrain.height(self.x) + self.clearance])
+        return np.array([self.x, self.start[1], self.terrain.height(self.x - self.lead) + self.clearance])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -36,6 +37,7 @@ TRAVEL_M = 0.9  # along the slope
 PAUSE_S = 1.5
 SETTLE_S = 2.0
 MAX_TIME_S = 60.0
+TIP_DEG = 25.0  # a base tilted further from the vertical has tipped (the ramp is 8 degrees)
 SCENARIOS = ("slope-guide", "slope-goal", "stand")
 
 
@@ -84,6 +86,11 @@ class ScenarioRun:
         self._map = StateMap(self.world.model, self.cm.model)
         self.grip_force = np.zeros(3)
         self.grip_point = np.full(3, np.nan)
+        self._wall_start = time.perf_counter()
+
+    def realtime_factor(self) -> float:
+        """Simulated time per wall-clock time of the whole run (control, physics and recording)."""
+        return float(self.world.data.time) / (time.perf_counter() - self._wall_start)
 
     def phase(self, name: str) -> None:
         t = self.world.data.time
@@ -157,10 +164,14 @@ def _power_up(run: ScenarioRun) -> None:
     run.wait(LEAD_S - BASE_ON_S)
 
 
-def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> None:
-    """Lead the hand up the ramp until the base travelled TRAVEL_M along it, pause, lead back."""
+def operator(run: ScenarioRun, speed: float, mode: HandMode) -> tuple[GuidePath, Callable[[], None]]:
+    """A grip path starting at the hand, and the per-tick action of the operator on it.
+
+    GUIDE: the grip spring pulls the hand; GOAL: the path point is the hand goal.
+    """
     world = run.world
-    path = GuidePath(run.terrain, world.hand_position(), speed)
+    hand = world.hand_position()
+    path = GuidePath(run.terrain, hand, speed, lead=float(hand[0] - world.data.qpos[0]))
     grip = Grip()
 
     def operate() -> None:
@@ -172,6 +183,12 @@ def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> None:
         else:
             run.intents.update(hand_goal=point)
 
+    return path, operate
+
+
+def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> None:
+    """Lead the hand up the ramp until the base travelled TRAVEL_M along it, pause, lead back."""
+    path, operate = operator(run, speed, mode)
     path.direction = 1
     run.phase("lead up")
     run.run_until(lambda: run.base_travel() >= TRAVEL_M, operate)
@@ -251,13 +268,17 @@ def metrics(run: ScenarioRun, name: str) -> dict:
         "wheel_slip_rms_mps": float(np.sqrt(np.mean(a["slip"][base_on] ** 2))),
         "torque_saturation_ratio": float(np.mean(a["saturated"])),
         "deadline_miss_ratio": stats.miss_ratio,
-        "realtime_factor": stats.realtime_factor,
+        "realtime_factor": run.realtime_factor(),
         "base_drift_m": float(np.linalg.norm(a["qpos"][driven][-1, 0:2] - a["qpos"][driven][0, 0:2])),
-        "tipped": bool(np.any(np.abs(a["qpos"][:, 4:6]).max(axis=1) > math.sin(math.radians(25) / 2))),
+        # tilt of the base z-axis from the vertical: cos(tilt) = 1 - 2 (qx^2 + qy^2)
+        "max_tilt_deg": float(
+            np.degrees(np.arccos(np.clip(1 - 2 * np.sum(a["qpos"][:, 4:6] ** 2, axis=1), -1, 1))).max()
+        ),
         "model_path": str(run.world.scene_path),
         "phases": [asdict(p) for p in phases],
         "control_step_median_us": 1e6 * (stats.phases["estimate"].median_s + stats.phases["control"].median_s),
     }
+    m["tipped"] = m["max_tilt_deg"] > TIP_DEG
     if name == "slope-goal":
         ends = [p.end_s for p in phases if p.name in ("lead up", "pause", "lead down", "settle")]
         err = np.linalg.norm(a["hand"] - a["grip"], axis=1)

@@ -1,0 +1,124 @@
+"""ControlCore against the simulated robot: estimation, intents, bumpless changes, faults."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from control_core.core import FAULT_HOLD_S, GOAL_SPEED, ControlCore
+from control_core.errors import ConfigError
+from control_core.intent import HandMode, IntentBox
+from control_core.tasks import Gains
+from hw_bridge.direct import DirectBackend
+from hw_bridge.sim_world import SimWorld
+from models.joint_servo import BaseTwist, JointServo
+from models.state_conversion import StateMap
+
+DT = 1e-3
+
+
+@pytest.fixture
+def standing(controller_model):
+    """The robot on the flat, both groups enabled and settled for 0.6 s."""
+    world = SimWorld("flat", DT)
+    backend = DirectBackend(world)
+    box = IntentBox()
+    box.update(upper_body_enabled=True, base_enabled=True)
+    core = ControlCore(controller_model, DT, box, world.data.qpos[0:3].copy())
+    reports = [step(core, backend) for _ in range(600)]
+    return world, backend, box, core, reports
+
+
+def step(core, backend):
+    command, report = core.tick(backend.read())
+    backend.write(command)
+    return report
+
+
+def test_estimator_matches_ground_truth_while_driving_up_the_ramp(controller_model):
+    world = SimWorld("slope8", DT)
+    world.place_base(1.0)
+    world.set_enabled(np.ones(12, bool))
+    servo = JointServo(world.model, world.data, 0.1)
+    servo.twist = BaseTwist(vx=0.3, yaw_rate=0.1)
+    box = IntentBox()
+    box.update(base_enabled=True)  # with the base disabled the estimator takes the wheels as braked
+    core = ControlCore(controller_model, DT, box, world.data.qpos[0:3].copy())
+    smap = StateMap(world.model, controller_model.model)
+    start = world.data.qpos[0:3].copy()
+    v_errors = []
+    for _ in range(3000):
+        world.step(servo.torques(world.data))
+        est = core.estimate(world.feedback())
+        v_errors.append(est.v - smap.v_to_pin(world.data.qpos, world.data.qvel))
+    q_true = smap.q_to_pin(world.data.qpos)
+    assert np.allclose(est.q[3:7], q_true[3:7], atol=1e-9), "orientation is the IMU's"
+    assert np.allclose(est.q[7:], q_true[7:], atol=2e-4), "joints from the encoders, thorax = hip"
+    travelled = np.linalg.norm(world.data.qpos[0:3] - start)
+    assert travelled > 0.7
+    assert np.linalg.norm(est.q[0:3] - q_true[0:3]) < 0.03 * travelled, "odometry drift above 3 %"
+    rms = np.sqrt(np.mean(np.square(v_errors), axis=0))
+    assert np.all(rms[0:3] < 0.02) and np.all(rms[6:] < 0.05), rms
+
+
+def test_standing_holds_the_com_over_the_wheels(standing):
+    world, _, _, _, reports = standing
+    assert all(r.valid for r in reports)
+    assert np.linalg.norm(reports[-1].com_error) < 2e-3
+    assert np.linalg.norm(world.data.qvel[0:3]) < 0.01
+
+
+def test_gain_and_goal_changes_take_effect_without_a_torque_jump(standing):
+    _, backend, box, core, reports = standing
+    start_goal = core.guide.goal.copy()
+    noise = max(np.abs(np.diff([r.tau for r in reports[-100:]], axis=0)).max(), 0.05)
+    box.update(com_gains=Gains(60.0, 15.0), hand_gains=Gains(200.0, 30.0), hand_goal=core.nominal_guide_offset + 0.1)
+    after = [step(core, backend) for _ in range(300)]
+    jumps = np.abs(np.diff([reports[-1].tau] + [r.tau for r in after], axis=0)).max()
+    assert jumps < 4 * noise + 0.5, (jumps, noise)
+    assert core.com.gains.kp == pytest.approx(60.0, rel=0.01), "gains reach their new values"
+    # The hand goal moves toward its target at the goal speed, not at once.
+    assert np.linalg.norm(core.guide.goal - start_goal) == pytest.approx(GOAL_SPEED * 0.3, rel=1e-6)
+
+
+def test_mode_switch_is_bumpless(standing):
+    _, backend, box, core, reports = standing
+    box.update(hand_mode=HandMode.GOAL)
+    first = step(core, backend)
+    assert np.linalg.norm(first.hand_error) < 1e-3, "goal mode starts at the hand's current place"
+    assert np.abs(first.tau - reports[-1].tau).max() < 2.0
+
+
+def test_bad_intents_are_refused_and_change_nothing():
+    box = IntentBox()
+    before = box.get()
+    with pytest.raises(ConfigError, match="hand_goal"):
+        box.update(hand_goal=np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(ConfigError, match="base_damping"):
+        box.update(base_damping=-1.0)
+    with pytest.raises(ConfigError, match="gain kv"):
+        box.update(com_gains=Gains(1.0, 1e9))
+    assert box.get() is before
+
+
+def test_estop_disables_every_drive_at_once(standing):
+    _, backend, box, core, _ = standing
+    box.update(estop=True)
+    report = step(core, backend)
+    assert not report.enable.any() and not report.tau.any()
+
+
+def test_malformed_feedback_holds_then_disables(standing):
+    _, backend, _, core, reports = standing
+    good = backend.read()
+    bad = dataclasses.replace(good, position=np.full(12, np.nan))
+    command, report = core.tick(bad)
+    assert not report.valid and np.all(np.isfinite(command.torque))
+    assert np.array_equal(command.torque, reports[-1].tau), "one bad cycle holds the last torque"
+    for _ in range(round(FAULT_HOLD_S / DT)):
+        command, report = core.tick(bad)
+    assert not command.enable.any(), "a fault that lasts disables every drive"
+    quat_bad = dataclasses.replace(good, imu_quat=np.array([2.0, 0.0, 0.0, 0.0]))
+    assert not core.tick(quat_bad)[1].valid

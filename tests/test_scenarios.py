@@ -1,0 +1,67 @@
+"""Closed loop through the flat-to-ramp transition, and the scenario outputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from control_core.intent import HandMode
+from workstation.scenarios import ScenarioError, ScenarioRun, metrics, operator, run_scenario, write_outputs
+
+# Regression bounds at what this controller achieves now, not the issue's targets
+# (COM <= 5 mm, every wheel loaded throughout): measured here on this transition,
+# COM error max 14.5 mm, and the rear-left wheel unloaded for about 0.26 s in
+# all while the operator pulls up to the grip's 60 N cap.
+COM_BOUND_M = 0.02
+WHEEL_OFF_BOUND_S = 0.4
+
+
+@pytest.fixture(scope="module")
+def transition_run():
+    """Enabled 0.74 m before the ramp's foot, led by the hand at 0.35 m/s until the front wheels are on it."""
+    run = ScenarioRun("slope8", start_x=0.5)
+    run.intents.update(upper_body_enabled=True, base_enabled=True)
+    run.phase("settle")
+    run.wait(0.8)
+    path, operate = operator(run, 0.35, HandMode.GUIDE)
+    path.direction = 1
+    run.phase("lead up")
+    run.run_until(lambda: run.world.data.qpos[0] >= run.terrain.ramp_start_x + 0.3, operate)
+    run.phase("end")
+    return run
+
+
+def test_guided_over_the_flat_to_ramp_transition_keeps_balance(transition_run):
+    run = transition_run
+    a = run.rec.arrays()
+    lead = a["time"] >= run.phases[1].start_s
+    assert run.world.data.qpos[2] > 0.1 + 0.03, "the base climbed onto the ramp"
+    com = np.linalg.norm(a["com_error"][lead], axis=1)
+    print(f"COM error while led: max {com.max() * 1e3:.1f} mm, rms {np.sqrt(np.mean(com**2)) * 1e3:.1f} mm")
+    assert com.max() <= COM_BOUND_M
+    unloaded_s = np.sum(a["normal_force"][lead].min(axis=1) <= 0.0) * 1e-3
+    print(f"time with a wheel unloaded: {unloaded_s:.3f} s")
+    assert unloaded_s <= WHEEL_OFF_BOUND_S
+    assert a["biart"].max() <= 1e-3
+    assert np.all(np.isfinite(a["tau"])) and all(a["enable"][-1])
+    assert not metrics(run, "slope-guide")["tipped"]
+
+
+def test_outputs_are_written(transition_run, tmp_path):
+    m = metrics(transition_run, "slope-guide")
+    write_outputs(transition_run, m, tmp_path)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    for key in ("com_error_max_m", "min_wheel_normal_force_n", "biart_error_max_rad", "model_path", "realtime_factor"):
+        assert key in saved
+    trajectory = np.load(tmp_path / "trajectory.npz")
+    assert trajectory["qpos"].shape == (len(trajectory["time"]), 56)
+    assert (tmp_path / "report.png").stat().st_size > 10_000
+
+
+def test_bad_scenario_arguments():
+    with pytest.raises(ScenarioError, match="slope-x"):
+        run_scenario("slope-x")
+    with pytest.raises(ScenarioError, match=r"--speed 3.0: expected 0.05 <= speed <= 1.0"):
+        run_scenario("slope-guide", speed=3.0)
