@@ -74,6 +74,7 @@ class SimWorld:
         self._hip_q = self.model.jnt_qposadr[self.model.joint("hip").id]
         self._thorax_q = self.model.jnt_qposadr[self.model.joint("thorax").id]
         mujoco.mj_forward(self.model, self.data)
+        self._normal_forces = self._contact_normal_forces()
 
     # -- drives ----------------------------------------------------------------
     def set_enabled(self, enabled: np.ndarray) -> None:
@@ -129,6 +130,7 @@ class SimWorld:
         self.data.qpos[0:3], self.data.qpos[3:7] = position, quat
         self.data.qvel[:] = 0.0
         mujoco.mj_forward(self.model, self.data)
+        self._normal_forces = self._contact_normal_forces()
 
     def apply_hand_force(self, force: np.ndarray) -> None:
         """A world force (3,) N at the hand site, e.g. an operator's grip (held until changed)."""

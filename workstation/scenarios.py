@@ -246,7 +246,7 @@ def metrics(run: ScenarioRun, name: str) -> dict:
     driven = _phase_mask(t, phases, ("lead up", "pause", "lead down"))
     if not driven.any():
         driven = _phase_mask(t, phases, ("stand",))
-    base_on = t >= next((p.start_s for p in phases if p.name in ("base on", "settle")), 0.0)
+    base_on = t >= next((p.start_s for p in phases if p.name in ("base on", "stand")), 0.0)
     com = np.linalg.norm(a["com_error"], axis=1)
     travel = max(arc_length(run.terrain, run.terrain.ramp_start_x, x) for x in a["qpos"][:, 0])
     dt = np.diff(t, prepend=t[0] - PERIOD_S)
