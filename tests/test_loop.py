@@ -1,0 +1,83 @@
+"""The fixed-rate loop: absolute deadlines, overruns skipped and counted, never a burst."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from control_core.backend import Backend, BusFeedback, DriveCommand
+from control_core.errors import ConfigError
+from control_core.loop import ControlLoop
+
+PERIOD = 0.02  # long enough to be measurable on a loaded 2-core machine
+
+
+class RecordingBackend(Backend):
+    """Counts writes and remembers when each read happened."""
+
+    def __init__(self) -> None:
+        self.reads: list[float] = []
+        self.writes = 0
+
+    def read(self) -> BusFeedback:
+        self.reads.append(time.perf_counter())
+        z = np.zeros(12)
+        return BusFeedback(0.0, z, z, z, z.astype(bool), z.astype(bool), np.array([1.0, 0, 0, 0]), z[:3], z[:3])
+
+    def write(self, command: DriveCommand) -> None:
+        self.writes += 1
+
+
+class SlowOnceCore:
+    """A control core whose third tick overruns by 2.5 periods."""
+
+    def __init__(self) -> None:
+        self.ticks = 0
+
+    def estimate(self, fb):
+        return None
+
+    def control(self, fb, est):
+        self.ticks += 1
+        if self.ticks == 3:
+            time.sleep(2.5 * PERIOD)
+        return DriveCommand(np.zeros(12), np.zeros(12, bool)), None
+
+
+def test_overrun_skips_missed_deadlines_without_a_burst():
+    backend = RecordingBackend()
+    loop = ControlLoop(backend, SlowOnceCore(), PERIOD, paced=True)
+    stats = loop.run(ticks=8)
+    assert stats.ticks == 8 and backend.writes == 8
+    assert stats.missed >= 2, "the 2.5-period overrun skipped at least two deadlines"
+    gaps = np.diff(backend.reads)
+    assert gaps[2] > 2.5 * PERIOD
+    # After the overrun the loop waits for the next deadline instead of catching up.
+    assert np.all(gaps[3:] > 0.5 * PERIOD), gaps
+    assert set(stats.phases) == {"read", "estimate", "control", "write"}
+    assert 0 < stats.miss_ratio < 1
+
+
+def test_unpaced_loop_runs_back_to_back():
+    backend = RecordingBackend()
+    loop = ControlLoop(backend, SlowOnceCore(), 1e-3, paced=False)
+    stats = loop.run(ticks=5)
+    assert stats.missed == 0 and stats.realtime_factor > 0
+
+
+def test_loop_in_a_thread_stops_cleanly():
+    backend = RecordingBackend()
+    loop = ControlLoop(backend, SlowOnceCore(), PERIOD, paced=True)
+    loop.start()
+    time.sleep(5 * PERIOD)
+    loop.stop()
+    n = backend.writes
+    time.sleep(3 * PERIOD)
+    assert n >= 2 and backend.writes == n, "no tick after stop()"
+
+
+def test_bad_period_is_refused():
+    with pytest.raises(ConfigError, match="period_s"):
+        ControlLoop(RecordingBackend(), SlowOnceCore(), 0.0)
