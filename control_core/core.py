@@ -39,6 +39,13 @@ ENABLE_RAMP_S = 0.3
 GOAL_SPEED = 0.5  # m/s, hand
 COM_GOAL_SPEED = 0.1  # m/s
 POSTURE_GOAL_SPEED = 0.5  # rad/s (norm over the 9 joints)
+# Parking: a base that stood still (below PARK_SPEED for PARK_AFTER_S) is held
+# where it is by a weak spring, so a small model error cannot creep it away (on
+# the ramp, gravity along the slope); moving again or a hand led away releases it.
+PARK_SPEED, UNPARK_SPEED = 0.02, 0.05  # m/s
+PARK_AFTER_S = 0.5
+PARK_KP = 4.0  # 1/s^2
+UNPARK_HAND_ERROR = 0.03  # m
 CROSSFADE_S = 0.1  # s, blend from the old law's torque after a change of hand or posture mode
 GAIN_TAU_S = 0.05
 FAULT_HOLD_S = 0.05
@@ -101,6 +108,8 @@ class ControlCore:
         self._last_tau = np.zeros(12)
         self._fade_from = np.zeros(12)
         self._fade_left = 0.0
+        self._parked = False
+        self._still_s = 0.0
         self._last_estimate = EstimatedState(cm.neutral(), np.zeros(cm.model.nv))
 
     def _hand_offset_at_home(self) -> np.ndarray:
@@ -157,7 +166,7 @@ class ControlCore:
             (self.guide, intent.hand_gains),
             (self.world_hand, intent.hand_gains),
             (self.posture, intent.posture_gains),
-            (self.base, Gains(0.0, intent.base_damping)),
+            (self.base, Gains(PARK_KP if self._parked else 0.0, intent.base_damping)),
         ):
             g = t.gains
             if g != target:
@@ -196,6 +205,7 @@ class ControlCore:
         if not intent.estop:
             enable[UPPER] = intent.upper_body_enabled
             enable[WHEELS] = intent.base_enabled
+        self._update_parking(intent, active)
         if not self._feedback_ok:
             out = self.controller.held()  # a malformed cycle: hold the last torque
         elif active:
@@ -213,6 +223,18 @@ class ControlCore:
             self._fade_left -= self.dt
         self._last_tau = tau
         return DriveCommand(torque=tau, enable=enable), self._report(fb, est, out, tau, enable)
+
+    def _update_parking(self, intent: Intent, active: bool) -> None:
+        v_base, _ = self.dyn.base_velocity()
+        speed = float(np.hypot(v_base[0], v_base[1]))
+        self._still_s = self._still_s + self.dt if speed < PARK_SPEED else 0.0
+        hand = self._hand_task()
+        led = float(np.linalg.norm(hand.evaluate(self.dyn).x - hand.goal)) > UNPARK_HAND_ERROR
+        if self._parked and (speed > UNPARK_SPEED or led or not (active and intent.base_enabled)):
+            self._parked = False
+        elif not self._parked and active and intent.base_enabled and self._still_s >= PARK_AFTER_S and not led:
+            self._parked = True
+            self.base.set_goal(self.base.evaluate(self.dyn).x)
 
     def _hold_base(self, fb: BusFeedback) -> ControlOutput:
         """Upper body off: no whole-body law; an enabled base only damps its wheels."""

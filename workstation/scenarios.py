@@ -36,6 +36,7 @@ UPPER_ON_S, BASE_ON_S, LEAD_S = 2.0, 3.0, 5.0
 TRAVEL_M = 0.9  # along the slope
 PAUSE_S = 1.5
 SETTLE_S = 2.0
+STAND_SETTLE_S = 3.0
 MAX_TIME_S = 60.0
 TIP_DEG = 25.0  # a base tilted further from the vertical has tipped (the ramp is 8 degrees)
 SCENARIOS = ("slope-guide", "slope-goal", "stand")
@@ -222,8 +223,8 @@ def slope_goal(speed: float) -> ScenarioRun:
 def stand(scene: str, start_x: float, seconds: float = 20.0) -> ScenarioRun:
     run = ScenarioRun(scene, start_x)
     run.intents.update(upper_body_enabled=True, base_enabled=True)
-    run.phase("settle")
-    run.wait(1.0)
+    run.phase("settle")  # enabling on the ramp leans the torso forward: the base shifts ~2 cm
+    run.wait(STAND_SETTLE_S)
     run.phase("stand")
     run.wait(seconds)
     run.phase("end")
