@@ -112,6 +112,11 @@ class ControlCore:
         self._still_s = 0.0
         self._last_estimate = EstimatedState(cm.neutral(), np.zeros(cm.model.nv))
 
+    @property
+    def parked(self) -> bool:
+        """The base stood still and is held where it stopped."""
+        return self._parked
+
     def _hand_offset_at_home(self) -> np.ndarray:
         self.dyn.set_configuration(self.cm.neutral())
         rot = self.dyn.base_rotation()

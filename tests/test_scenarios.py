@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
+import models
 from control_core.intent import HandMode
-from workstation.scenarios import ScenarioError, ScenarioRun, metrics, operator, run_scenario, write_outputs
+from workstation.scenarios import ScenarioError, ScenarioRun, metrics, operator, run_scenario, stand, write_outputs
 
 # Regression bounds at what this controller achieves now, not the targets
 # (COM <= 5 mm, every wheel loaded throughout): measured here on this transition,
@@ -65,3 +66,14 @@ def test_bad_scenario_arguments():
         run_scenario("slope-x")
     with pytest.raises(ScenarioError, match=r"--speed 3.0: expected 0.05 <= speed <= 1.0"):
         run_scenario("slope-guide", speed=3.0)
+
+
+def test_parked_on_the_ramp_the_base_does_not_creep():
+    terrain = models.terrain("slope8")
+    run = stand("slope8", (terrain.ramp_start_x + terrain.ramp_end_x) / 2, seconds=5.0)
+    m = metrics(run, "stand")
+    print(f"drift in 5 s parked on the ramp: {m['base_drift_m'] * 1e3:.2f} mm")
+    assert m["base_drift_m"] < 2e-3
+    assert m["com_error_max_m"] < 5e-3
+    assert m["min_wheel_normal_force_n"] > 50.0
+    assert run.core.parked
