@@ -18,7 +18,7 @@ import numpy as np
 import models
 from control_core.backend import BusFeedback
 from models.brakes import DriveBrakes
-from models.drive_check import wheel_index_of_geoms
+from models.drive_check import load, wheel_index_of_geoms
 from models.mjcf_builder import ACTUATED_JOINTS
 from models.parameters import load_parameters
 
@@ -38,9 +38,7 @@ class SimWorld:
     def __init__(self, scene: str, period_s: float = 1e-3, imu_noise: ImuNoise | None = None, seed: int = 0) -> None:
         self.scene = scene
         self.scene_path = models.scene_path(scene)
-        self.model = mujoco.MjModel.from_xml_path(str(self.scene_path))
-        self.data = mujoco.MjData(self.model)
-        mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
+        self.model, self.data = load(scene)
         substeps = period_s / self.model.opt.timestep
         if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
             raise models.ModelError(

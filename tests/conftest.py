@@ -24,11 +24,3 @@ def rigid_mj() -> mujoco.MjModel:
 def rigid_map(rigid_mj, controller_model) -> StateMap:
     return StateMap(rigid_mj, controller_model.model)
 
-
-def load_scene(name: str) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    """A fresh scene at its home keyframe."""
-    model = mujoco.MjModel.from_xml_path(str(models.scene_path(name)))
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
-    mujoco.mj_forward(model, data)
-    return model, data
