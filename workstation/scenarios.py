@@ -172,7 +172,10 @@ def operator(run: ScenarioRun, speed: float, mode: HandMode) -> tuple[GuidePath,
     """
     world = run.world
     hand = world.hand_position()
-    path = GuidePath(run.terrain, hand, speed, lead=float(hand[0] - world.data.qpos[0]))
+    # The operator keeps the grip at its height over the floor under the robot;
+    # a dragged goal keeps its height over the floor under itself.
+    lead = float(hand[0] - world.data.qpos[0]) if mode is HandMode.GUIDE else 0.0
+    path = GuidePath(run.terrain, hand, speed, lead=lead)
     grip = Grip()
 
     def operate() -> None:
