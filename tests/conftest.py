@@ -23,4 +23,3 @@ def rigid_mj() -> mujoco.MjModel:
 @pytest.fixture(scope="session")
 def rigid_map(rigid_mj, controller_model) -> StateMap:
     return StateMap(rigid_mj, controller_model.model)
-

@@ -32,9 +32,9 @@ def _scenario(args: argparse.Namespace) -> int:
 
     results = run_scenario(args.name, speed=args.speed, out=args.out)
     for m in results:
-        print(f"{m['scenario']}: wrote {args.out}")
+        print(f"{m['scenario']}: wrote {m['output_dir']}")
         for key, value in m.items():
-            if key not in ("phases", "scenario"):
+            if key not in ("phases", "scenario", "output_dir"):
                 print(f"  {key:<32}{value}")
     return 1 if any(m["tipped"] for m in results) else 0
 

@@ -358,6 +358,8 @@ def run_scenario(name: str, speed: float = 0.35, out: Path | None = None) -> lis
         m = metrics(run, label if name != "stand" else "stand")
         m["scenario"] = label
         if out is not None:
-            write_outputs(run, m, out / label if name == "stand" else out)
+            folder = out / label if name == "stand" else out
+            m["output_dir"] = str(folder)
+            write_outputs(run, m, folder)
         results.append(m)
     return results
