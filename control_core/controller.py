@@ -29,7 +29,7 @@ import numpy as np
 
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
-from control_core.linalg import psd_pinv, range_projector
+from control_core.linalg import psd_pinv
 from control_core.posture import PostureGains, PostureMode, self_motion_acceleration
 from control_core.tasks import PostureTask, Task, TaskState
 
@@ -113,10 +113,11 @@ class WholeBodyController:
             metric = j_prec @ phi @ j_prec.T
             # Scale of the task unprojected: trace(J* phi* J*^T), to tell round-off from room.
             scale = float(np.sum(j_star * (j_star @ phi)))
-            lam, rank = psd_pinv(metric, task.singular_threshold, scale)
             if self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
-                a_ref = self._self_motion_reference(task, state, xdot, metric, rank)
+                lam, rank, proj = psd_pinv(metric, task.singular_threshold, scale, with_projector=True)
+                a_ref = self._self_motion_reference(task, state, xdot, proj, rank)
             else:
+                lam, rank = psd_pinv(metric, task.singular_threshold, scale)
                 a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
             null = null - phi @ j_prec.T @ lam @ j_prec
             levels.append((j_star, c, j_prec, lam, task.yields))
@@ -165,11 +166,10 @@ class WholeBodyController:
         return scale
 
     def _self_motion_reference(
-        self, task: Task, state: TaskState, xdot: np.ndarray, metric: np.ndarray, rank: int
+        self, task: Task, state: TaskState, xdot: np.ndarray, proj: np.ndarray, rank: int
     ) -> np.ndarray:
         gains = PostureGains(task.gains.kp, max(task.gains.kv, 1e-3), self.posture_ke)
         error = state.x - task.goal
-        proj = range_projector(metric)
         # Phi_dot by a backward difference; across a rank change Phi jumps, and
         # that jump is not a rate, so it is dropped.
         if self._prev_phi is None or rank != self._prev_rank:

@@ -32,21 +32,17 @@ class RobotDynamics:
         self._wheel_frames = [self.model.getFrameId(w.name) for w in cm.wheels]
         self.q = pin.neutral(self.model)
         self.v = np.zeros(self.nv)
-        self.mass_matrix = np.zeros((self.nv, self.nv))  # A (nv, nv), kg / kg m^2
-        self.mass_inverse = np.zeros((self.nv, self.nv))
+        self.mass_inverse = np.zeros((self.nv, self.nv))  # A^-1 (nv, nv); the law needs only the inverse
         self.bias = np.zeros(self.nv)  # b + g (nv,), N / N m
 
     # -- phase 1: positions ------------------------------------------------
     def set_configuration(self, q: np.ndarray) -> None:
-        """Kinematics, Jacobians, A(q) and its inverse at q (20,)."""
+        """Kinematics, Jacobians and A(q)^-1 at q (20,)."""
         m, d = self.model, self.data
         self.q = q
         pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
         pin.jacobianCenterOfMass(m, d, False)
-        pin.crba(m, d, q)
-        upper = np.triu(d.M)
-        self.mass_matrix = upper + np.triu(upper, 1).T
         pin.computeMinverse(m, d, q)
         upper = np.triu(d.Minv)
         self.mass_inverse = upper + np.triu(upper, 1).T

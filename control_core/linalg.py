@@ -1,7 +1,9 @@
 """Inverses the controller needs, with their thresholds stated once.
 
-- SPD and well conditioned (the mass matrix, Lambda_c, phi* with the base free):
-  Cholesky solves.
+- SPD and well conditioned (Lambda_c, phi* with the base free; condition ~1e3):
+  one LAPACK inverse (numpy has no triangular solve, so Cholesky would cost
+  three calls at this size, where the call overhead is the cost); symmetry is
+  restored explicitly.
 - Possibly rank-deficient or near-singular (every task level: the posture
   after COM and hand by construction, the hand when the arm stretches): an
   eigen-decomposition pseudo-inverse of the symmetric PSD matrix. Directions
@@ -21,13 +23,14 @@ RANK_RTOL = 1e-8
 
 
 def spd_inverse(a: np.ndarray) -> np.ndarray:
-    """Inverse of a symmetric positive definite matrix by Cholesky; raises LinAlgError if not SPD."""
-    lower = np.linalg.cholesky(a)
-    inv_lower = np.linalg.solve(lower, np.eye(a.shape[0]))
-    return inv_lower.T @ inv_lower
+    """Inverse of a symmetric positive definite, well-conditioned matrix (symmetrised)."""
+    inv = np.linalg.inv(a)
+    return (inv + inv.T) * 0.5
 
 
-def psd_pinv(a: np.ndarray, threshold: float = 0.0, scale: float = 0.0) -> tuple[np.ndarray, int]:
+def psd_pinv(
+    a: np.ndarray, threshold: float = 0.0, scale: float = 0.0, with_projector: bool = False
+) -> tuple[np.ndarray, int] | tuple[np.ndarray, int, np.ndarray]:
     """Damped pseudo-inverse of a symmetric PSD matrix and its numerical rank.
 
     inv(s) = s / (s^2 + lam^2), lam^2 = (t s_max)^2 - s^2 below t s_max (t = threshold), else 0.
@@ -43,15 +46,11 @@ def psd_pinv(a: np.ndarray, threshold: float = 0.0, scale: float = 0.0) -> tuple
     lam2 = np.maximum((threshold * s_max) ** 2 - kept**2, 0.0)
     s_inv = np.zeros_like(s)
     s_inv[keep] = kept / (kept**2 + lam2)
-    return (vecs * s_inv) @ vecs.T, int(keep.sum())
-
-
-def range_projector(a: np.ndarray) -> np.ndarray:
-    """Orthogonal projector onto the range of a symmetric PSD matrix (A A^+ with the same rank cut)."""
-    s, vecs = np.linalg.eigh(a)
-    keep = s > RANK_RTOL * max(float(s[-1]), 1e-300)
-    v = vecs[:, keep]
-    return v @ v.T
+    inverse, rank = (vecs * s_inv) @ vecs.T, int(keep.sum())
+    if with_projector:  # the orthogonal projector onto the kept range, from the same decomposition
+        kept_vecs = vecs[:, keep]
+        return inverse, rank, kept_vecs @ kept_vecs.T
+    return inverse, rank
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:

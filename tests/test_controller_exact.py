@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from control_core.errors import ConfigError
-from control_core.linalg import psd_pinv, range_projector
+from control_core.linalg import psd_pinv
 from control_core.tasks import Gains
 from tests.control_fixtures import Stack, random_standing_state
 
@@ -91,10 +91,12 @@ def test_posture_level_gets_what_is_left(controller_model, states):
         null = np.eye(12)
         for task in s.tasks[:2]:
             j = task.evaluate(s.dyn).jacobian @ unbar @ null
-            lam, _ = psd_pinv(j @ phi @ j.T)
+            lam, _ = psd_pinv(j @ phi @ j.T, task.singular_threshold)
             null = null - phi @ j.T @ lam @ j
-        jp = s.tasks[2].evaluate(s.dyn).jacobian @ unbar @ null
-        proj = range_projector(jp @ phi @ jp.T)
+        j_star = s.tasks[2].evaluate(s.dyn).jacobian @ unbar
+        jp = j_star @ null
+        scale = float(np.sum(j_star * (j_star @ phi)))
+        _, _, proj = psd_pinv(jp @ phi @ jp.T, s.tasks[2].singular_threshold, scale, with_projector=True)
         assert np.allclose(proj @ acc[2], proj @ out.levels[2].reference, atol=1e-8)
 
 
