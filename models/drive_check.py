@@ -21,7 +21,6 @@ from models.parameters import load_parameters
 # Tipping: the base axis leaves the local ground normal by more than this (a
 # margin over the slope changes the base rides through at the ramp's edges).
 TIP_ANGLE_DEG = 20.0
-DEBUG = False
 
 
 @dataclass(frozen=True)
@@ -97,8 +96,6 @@ def drive_over(scene: str, speed: float = 0.3, past_ramp: float = 0.6, max_time:
         touching[wheels[wheels >= 0]] = True
         chassis_contact |= bool(np.any(geoms == chassis))
         airtime = np.where(touching, 0.0, airtime + dt)
-        if airtime[0] > 0.01 and DEBUG:
-            print(data.time, data.qpos[0], airtime)
         np.maximum(max_airtime, airtime, out=max_airtime)
         z_axis = data.xmat[base].reshape(3, 3)[:, 2]
         cos_tilt = float(np.clip(z_axis @ terrain.normal(float(data.qpos[0])), -1.0, 1.0))
