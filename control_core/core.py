@@ -110,6 +110,7 @@ class ControlCore:
         self._fade_left = 0.0
         self._parked = False
         self._still_s = 0.0
+        self._last_hand_error = np.zeros(3)
         self._last_estimate = EstimatedState(cm.neutral(), np.zeros(cm.model.nv))
 
     @property
@@ -233,8 +234,9 @@ class ControlCore:
         v_base, _ = self.dyn.base_velocity()
         speed = float(np.hypot(v_base[0], v_base[1]))
         self._still_s = self._still_s + self.dt if speed < PARK_SPEED else 0.0
-        hand = self._hand_task()
-        led = float(np.linalg.norm(hand.evaluate(self.dyn).x - hand.goal)) > UNPARK_HAND_ERROR
+        # The hand error of the previous tick: evaluating the task again here would
+        # repeat work the controller does anyway.
+        led = float(np.linalg.norm(self._last_hand_error)) > UNPARK_HAND_ERROR
         if self._parked and (speed > UNPARK_SPEED or led or not (active and intent.base_enabled)):
             self._parked = False
         elif not self._parked and active and intent.base_enabled and self._still_s >= PARK_AFTER_S and not led:
@@ -251,6 +253,8 @@ class ControlCore:
 
     def _report(self, fb, est: EstimatedState, out: ControlOutput, tau, enable) -> TickReport:
         levels = {lvl.name: lvl.error for lvl in out.levels}
+        if "hand" in levels:
+            self._last_hand_error = levels["hand"]
         com_error = levels["com"] if "com" in levels else self.com.goal * np.nan
         return TickReport(
             time_s=fb.time_s,
