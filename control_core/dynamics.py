@@ -34,12 +34,19 @@ class RobotDynamics:
         self.v = np.zeros(self.nv)
         self.mass_inverse = np.zeros((self.nv, self.nv))  # A^-1 (nv, nv); the law needs only the inverse
         self.bias = np.zeros(self.nv)  # b + g (nv,), N / N m
+        # Frame terms are asked for by several tasks and the constraints: computed once a tick.
+        self._jacobians: dict[int, np.ndarray] = {}
+        self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     # -- phase 1: positions ------------------------------------------------
     def set_configuration(self, q: np.ndarray) -> None:
         """Kinematics, Jacobians and A(q)^-1 at q (20,)."""
         m, d = self.model, self.data
         self.q = q
+        self._jacobians: dict[int, np.ndarray] = {}
+        self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
         pin.jacobianCenterOfMass(m, d, False)
@@ -58,8 +65,11 @@ class RobotDynamics:
         return self.data.oMf[frame].translation
 
     def frame_jacobian(self, frame: int) -> np.ndarray:
-        """(6, nv): linear rows then angular rows, at the frame origin, world axes."""
-        return pin.getFrameJacobian(self.model, self.data, frame, LWA)
+        """(6, nv): linear rows then angular rows, at the frame origin, world axes (cached per tick)."""
+        jac = self._jacobians.get(frame)
+        if jac is None:
+            jac = self._jacobians[frame] = pin.getFrameJacobian(self.model, self.data, frame, LWA)
+        return jac
 
     def base_jacobian(self) -> np.ndarray:
         return self.frame_jacobian(self._root_frame)
@@ -86,19 +96,26 @@ class RobotDynamics:
         """b + g at (q, v), and the drift accelerations of frames and COM."""
         m, d = self.model, self.data
         self.v = v
+        self._velocities, self._drifts = {}, {}
         self.bias = pin.nonLinearEffects(m, d, self.q, v).copy()
         pin.forwardKinematics(m, d, self.q, v, self._zero_a)
         pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)
 
     def frame_velocity(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        """Linear (3,) and angular (3,) velocity of a frame, world axes."""
-        twist = pin.getFrameVelocity(self.model, self.data, frame, LWA)
-        return twist.linear, twist.angular
+        """Linear (3,) and angular (3,) velocity of a frame, world axes (cached per tick)."""
+        out = self._velocities.get(frame)
+        if out is None:
+            twist = pin.getFrameVelocity(self.model, self.data, frame, LWA)
+            out = self._velocities[frame] = (twist.linear, twist.angular)
+        return out
 
     def frame_drift(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        """Classical linear (3,) and angular (3,) acceleration of a frame at zero joint acceleration."""
-        acc = pin.getFrameClassicalAcceleration(self.model, self.data, frame, LWA)
-        return acc.linear, acc.angular
+        """Classical linear (3,) and angular (3,) acceleration of a frame at zero joint acceleration (cached)."""
+        out = self._drifts.get(frame)
+        if out is None:
+            acc = pin.getFrameClassicalAcceleration(self.model, self.data, frame, LWA)
+            out = self._drifts[frame] = (acc.linear, acc.angular)
+        return out
 
     def base_velocity(self) -> tuple[np.ndarray, np.ndarray]:
         return self.frame_velocity(self._root_frame)
