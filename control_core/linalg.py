@@ -42,14 +42,12 @@ def psd_pinv(
     s, vecs = np.linalg.eigh(a)
     s_max = max(float(s[-1]), 1e-300)
     keep = s > RANK_RTOL * max(s_max, scale)
-    kept = s[keep]
-    lam2 = np.maximum((threshold * s_max) ** 2 - kept**2, 0.0)
-    s_inv = np.zeros_like(s)
-    s_inv[keep] = kept / (kept**2 + lam2)
-    inverse, rank = (vecs * s_inv) @ vecs.T, int(keep.sum())
+    lam2 = np.maximum((threshold * s_max) ** 2 - s * s, 0.0)
+    s_inv = np.divide(s, s * s + lam2, out=np.zeros_like(s), where=keep)
+    inverse = (vecs * s_inv) @ vecs.T
+    rank = int(np.count_nonzero(keep))
     if with_projector:  # the orthogonal projector onto the kept range, from the same decomposition
-        kept_vecs = vecs[:, keep]
-        return inverse, rank, kept_vecs @ kept_vecs.T
+        return inverse, rank, (vecs * keep) @ vecs.T
     return inverse, rank
 
 
