@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from control_core.dynamics import RobotDynamics
-from control_core.linalg import cross3, psd_pinv, skew, spd_inverse
+from control_core.linalg import cross3, cross_rows, psd_pinv, spd_inverse
 
 
 class ConstrainedDynamics:
@@ -39,6 +39,9 @@ class ConstrainedDynamics:
         self._wheel_v = np.array([w.v_index for w in cm.wheels])
         self._biart = np.zeros(nv)
         self._biart[cm.hip_v], self._biart[cm.thorax_v] = 1.0, -1.0
+        self._radii = np.array([w.radius for w in cm.wheels])
+        self._lock_rows = np.zeros((3, nv))
+        self._lock_rows[np.arange(3), self._wheel_v] = 1.0
         self.wheels_locked = False
         self.jacobian = np.zeros((7, nv))  # J_c
         self.drift = np.zeros(7)  # Jdot_c qdot
@@ -55,27 +58,25 @@ class ConstrainedDynamics:
 
     # -- phase 1 -------------------------------------------------------------
     def update_configuration(self) -> None:
-        """J_c and the projections at the dynamics' configuration."""
+        """J_c and the projections at the dynamics' configuration (all wheels at once)."""
         d = self.dyn
         n = d.base_rotation()[:, 2]
         self.normal = n
-        rows = [self._biart]
-        self._contact_rows = []
-        for i, wheel in enumerate(d.cm.wheels):
-            jac = d.wheel_jacobian(i)
-            jv, jw = jac[:3], jac[3:]
-            delta = -wheel.radius * n
-            u = cross3(n, d.wheel_axle(i))
-            u /= np.linalg.norm(u)
-            point = jv - skew(delta) @ jw  # material contact point's Jacobian (3, nv)
-            rows += [u @ point, n @ jv]
-            self._contact_rows.append((u, delta))
+        _, axles, jac = d.wheel_block()
+        jv, jw = jac[:, :3], jac[:, 3:]
+        delta = -self._radii[:, None] * n  # (3, 3): contact point from each centre
+        u_raw = cross_rows(n, axles)
+        self._u_norm = np.sqrt(np.einsum("ij,ij->i", u_raw, u_raw))
+        u = u_raw / self._u_norm[:, None]
+        self._u, self._delta = u, delta
+        jc = np.empty((self.rows, d.nv))
+        jc[0] = self._biart
+        # u . (J_v - [delta]x J_w) = u . J_v - (u x delta) . J_w
+        jc[1:7:2] = np.einsum("ij,ijk->ik", u, jv) - np.einsum("ij,ijk->ik", cross_rows(u, delta), jw)
+        jc[2:7:2] = np.einsum("j,ijk->ik", n, jv)
         if self.wheels_locked:
-            for v_index in self._wheel_v:
-                row = np.zeros(d.nv)
-                row[v_index] = 1.0
-                rows.append(row)
-        self.jacobian = np.array(rows)
+            jc[7:] = self._lock_rows
+        self.jacobian = jc
         self._project()
 
     def _project(self) -> None:
@@ -109,24 +110,20 @@ class ConstrainedDynamics:
         derivative has u_dot . v_c and omega_w x delta_dot terms.
         """
         d = self.dyn
-        n = self.normal
+        n, u, delta = self.normal, self._u, self._delta
         _, w_base = d.base_velocity()
+        _, axles, _ = d.wheel_block()
+        v_centre, w_wheel, a_centre, alpha = d.wheel_motion()
         n_dot = cross3(w_base, n)
+        axle_dot = cross_rows(w_base, axles)  # the axle turns with the base, not with the spin
+        u_raw_dot = cross_rows(n_dot, axles) + cross_rows(n, axle_dot)
+        u_dot = (u_raw_dot - u * np.einsum("ij,ij->i", u, u_raw_dot)[:, None]) / self._u_norm[:, None]
+        delta_dot = -self._radii[:, None] * n_dot
+        v_contact = v_centre + cross_rows(w_wheel, delta)
+        a_contact = a_centre + cross_rows(alpha, delta) + cross_rows(w_wheel, delta_dot)
         drift = np.zeros(self.rows)
-        for i, (u, delta) in enumerate(self._contact_rows):
-            v_centre, w_wheel = d.wheel_velocity(i)
-            a_centre, alpha = d.wheel_drift(i)
-            axle = d.wheel_axle(i)
-            axle_dot = cross3(w_base, axle)  # the axle turns with the base, not with the spin
-            u_raw = cross3(n, axle)
-            norm = np.linalg.norm(u_raw)
-            u_raw_dot = cross3(n_dot, axle) + cross3(n, axle_dot)
-            u_dot = (u_raw_dot - u * (u @ u_raw_dot)) / norm
-            delta_dot = -d.cm.wheels[i].radius * n_dot
-            v_contact = v_centre + cross3(w_wheel, delta)
-            a_contact = a_centre + cross3(alpha, delta) + cross3(w_wheel, delta_dot)
-            drift[1 + 2 * i] = u_dot @ v_contact + u @ a_contact
-            drift[2 + 2 * i] = n_dot @ v_centre + n @ a_centre
+        drift[1:7:2] = np.einsum("ij,ij->i", u_dot, v_contact) + np.einsum("ij,ij->i", u, a_contact)
+        drift[2:7:2] = v_centre @ n_dot + a_centre @ n
         self.drift = drift
         self.bias = self.null_c.T @ d.bias + self.jacobian.T @ (self.lambda_c @ drift)
 

@@ -38,6 +38,8 @@ class RobotDynamics:
         self._jacobians: dict[int, np.ndarray] = {}
         self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._wheel_block: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._wheel_motion: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # -- phase 1: positions ------------------------------------------------
     def set_configuration(self, q: np.ndarray) -> None:
@@ -47,6 +49,8 @@ class RobotDynamics:
         self._jacobians: dict[int, np.ndarray] = {}
         self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._wheel_block = None
+        self._wheel_motion = None
         pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
         pin.jacobianCenterOfMass(m, d, False)
@@ -74,15 +78,29 @@ class RobotDynamics:
     def base_jacobian(self) -> np.ndarray:
         return self.frame_jacobian(self._root_frame)
 
-    def wheel_jacobian(self, i: int) -> np.ndarray:
-        return self.frame_jacobian(self._wheel_frames[i])
+    def wheel_block(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All wheels at once: centres (3, 3) m, unit axles (3, 3), Jacobians (3, 6, nv), world axes."""
+        if self._wheel_block is None:
+            frames = [self.data.oMf[f] for f in self._wheel_frames]
+            self._wheel_block = (
+                np.array([f.translation for f in frames]),
+                np.array([f.rotation @ w.axle for f, w in zip(frames, self.cm.wheels, strict=True)]),
+                np.array([self.frame_jacobian(f) for f in self._wheel_frames]),
+            )
+        return self._wheel_block
 
-    def wheel_center(self, i: int) -> np.ndarray:
-        return self.data.oMf[self._wheel_frames[i]].translation
-
-    def wheel_axle(self, i: int) -> np.ndarray:
-        """Unit axle (3,) of wheel i in the world."""
-        return self.data.oMf[self._wheel_frames[i]].rotation @ self.cm.wheels[i].axle
+    def wheel_motion(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """All wheels at once: centre velocity, angular velocity, centre drift, angular drift, each (3, 3)."""
+        if self._wheel_motion is None:
+            vel = [self.frame_velocity(f) for f in self._wheel_frames]
+            acc = [self.frame_drift(f) for f in self._wheel_frames]
+            self._wheel_motion = (
+                np.array([v[0] for v in vel]),
+                np.array([v[1] for v in vel]),
+                np.array([a[0] for a in acc]),
+                np.array([a[1] for a in acc]),
+            )
+        return self._wheel_motion
 
     def com(self) -> np.ndarray:
         return self.data.com[0]
@@ -97,6 +115,7 @@ class RobotDynamics:
         m, d = self.model, self.data
         self.v = v
         self._velocities, self._drifts = {}, {}
+        self._wheel_motion = None
         self.bias = pin.nonLinearEffects(m, d, self.q, v).copy()
         pin.forwardKinematics(m, d, self.q, v, self._zero_a)
         pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)
@@ -122,12 +141,6 @@ class RobotDynamics:
 
     def base_drift(self) -> tuple[np.ndarray, np.ndarray]:
         return self.frame_drift(self._root_frame)
-
-    def wheel_velocity(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        return self.frame_velocity(self._wheel_frames[i])
-
-    def wheel_drift(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        return self.frame_drift(self._wheel_frames[i])
 
     def com_velocity(self) -> np.ndarray:
         return self.com_jacobian() @ self.v

@@ -107,19 +107,16 @@ class ComTask(Task):
         _, w = dyn.base_velocity()
         _, alpha = dyn.base_drift()
         n_ddot = cross3(alpha, n) + cross3(w, cross3(w, n))
-        wheels = dyn.cm.wheels
-        centroid = np.zeros(3)
-        j_centroid = np.zeros((3, dyn.nv))
-        a_centroid = np.zeros(3)
-        for i, wheel in enumerate(wheels):
-            centroid += dyn.wheel_center(i) - wheel.radius * n
-            j_centroid += dyn.wheel_jacobian(i)[:3] + wheel.radius * skew(n) @ jw_base
-            a_centroid += dyn.wheel_drift(i)[0] - wheel.radius * n_ddot
-        k = 1.0 / len(wheels)
-        d = (dyn.com() - k * centroid)[:2]
-        j_d = (dyn.com_jacobian() - k * j_centroid)[:2]
+        centres, _, jac = dyn.wheel_block()
+        a_centres = dyn.wheel_motion()[2]
+        radius = float(np.mean([w.radius for w in dyn.cm.wheels]))
+        centroid = centres.mean(axis=0) - radius * n
+        j_centroid = jac[:, :3].mean(axis=0) + radius * skew(n) @ jw_base
+        a_centroid = a_centres.mean(axis=0) - radius * n_ddot
+        d = (dyn.com() - centroid)[:2]
+        j_d = (dyn.com_jacobian() - j_centroid)[:2]
         d_dot = j_d @ dyn.v
-        dd_drift = (dyn.com_drift() - k * a_centroid)[:2]
+        dd_drift = (dyn.com_drift() - a_centroid)[:2]
         heading, j_psi, psi_dot, psi_ddot = _heading(rot, w, alpha, jw_base)
         h, h_perp = heading, np.array([-heading[1], heading[0]])
         x = np.array([h @ d, h_perp @ d])
