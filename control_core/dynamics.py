@@ -122,18 +122,17 @@ class RobotDynamics:
 
     def frame_velocity(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """Linear (3,) and angular (3,) velocity of a frame, world axes (cached per tick)."""
-        out = self._velocities.get(frame)
-        if out is None:
-            twist = pin.getFrameVelocity(self.model, self.data, frame, LWA)
-            out = self._velocities[frame] = (twist.linear, twist.angular)
-        return out
+        return self._motion(self._velocities, pin.getFrameVelocity, frame)
 
     def frame_drift(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """Classical linear (3,) and angular (3,) acceleration of a frame at zero joint acceleration (cached)."""
-        out = self._drifts.get(frame)
+        return self._motion(self._drifts, pin.getFrameClassicalAcceleration, frame)
+
+    def _motion(self, cache: dict, getter, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        out = cache.get(frame)
         if out is None:
-            acc = pin.getFrameClassicalAcceleration(self.model, self.data, frame, LWA)
-            out = self._drifts[frame] = (acc.linear, acc.angular)
+            motion = getter(self.model, self.data, frame, LWA)
+            out = cache[frame] = (motion.linear, motion.angular)
         return out
 
     def base_velocity(self) -> tuple[np.ndarray, np.ndarray]:
