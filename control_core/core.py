@@ -255,7 +255,7 @@ class ControlCore:
         levels = {lvl.name: lvl.error for lvl in out.levels}
         if "hand" in levels:
             self._last_hand_error = levels["hand"]
-        com_error = levels["com"] if "com" in levels else self.com.goal * np.nan
+        com_error = levels.get("com", np.full(2, np.nan))
         return TickReport(
             time_s=fb.time_s,
             q=est.q,

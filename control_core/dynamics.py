@@ -141,8 +141,5 @@ class RobotDynamics:
     def base_drift(self) -> tuple[np.ndarray, np.ndarray]:
         return self.frame_drift(self._root_frame)
 
-    def com_velocity(self) -> np.ndarray:
-        return self.com_jacobian() @ self.v
-
     def com_drift(self) -> np.ndarray:
         return self.data.acom[0]

@@ -14,7 +14,8 @@ Vdot = -E^T K_E E <= 0 for any time-varying projection. The extracted eq. (41)
 has "- Phi_dot X", which leaves Vdot = 2 E^T Phi_dot X - E^T K_E E: no guarantee.
 
 The naive alternative (eq. 29) commands xddot_p = Phi X and ignores how Phi
-turns; it is kept selectable for the comparison the paper makes.
+turns; it is kept selectable (PostureMode.NAIVE: the posture task's own PD
+reference, Task.reference) for the comparison the paper makes.
 """
 
 from __future__ import annotations
@@ -54,8 +55,3 @@ def self_motion_acceleration(
     x = -gains.kp * error - gains.kv * xdot
     e = phi @ x
     return (gains.ke * e - gains.kp * xdot + phi_dot @ x) / gains.kv
-
-
-def naive_acceleration(error: np.ndarray, xdot: np.ndarray, gains: PostureGains) -> np.ndarray:
-    """X = -kp e - kv xdot (eq. 29); the closed loop is xddot = Phi X."""
-    return -gains.kp * error - gains.kv * xdot

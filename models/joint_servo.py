@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from control_core.linalg import cross_rows
 from models.mjcf_builder import ACTUATED_JOINTS, WHEEL_JOINTS
 
 # Joint PD gains for waist, hip, arm_j0..6 (N m/rad; damping = ratio * kp, s).
@@ -63,8 +64,8 @@ class JointServo:
         w = twist[2] * normal
         axles = data.xmat[self._wheel_body].reshape(3, 3, 3)[:, :, 2]
         lever = data.xpos[self._wheel_body] - self.radius * normal - data.xpos[self._base]
-        v_point = v + _cross(w, lever)
-        u = _cross(normal, axles)
+        v_point = v + cross_rows(w, lever)
+        u = cross_rows(normal, axles)
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         return -np.einsum("ij,ij->i", u, v_point) / self.radius
 
@@ -83,10 +84,3 @@ class JointServo:
 
     def apply(self, data: mujoco.MjData) -> None:
         data.ctrl[self._actuator] = self.torques(data)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (3,) or (k, 3) arrays; np.cross costs ~20 us a call."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from control_core.errors import ConfigError
-from control_core.posture import PostureGains, naive_acceleration, self_motion_acceleration
+from control_core.posture import PostureGains, self_motion_acceleration
 
 GAINS = PostureGains(kp=20.0, kv=9.0, ke=5.0)
 
@@ -43,7 +43,7 @@ def simulate(law, seconds=4.0, dt=2e-4, phi_dot_sign=1.0):
         if law == "self_motion":
             v = self_motion_acceleration(phi, phi_dot_sign * phi_dot, x, xdot, GAINS)
         else:
-            v = naive_acceleration(x, xdot, GAINS)
+            v = -GAINS.kp * x - GAINS.kv * xdot  # eq. 29: X itself
         xddot = phi @ v
         big_x = -GAINS.kp * x - GAINS.kv * xdot
         e = phi @ big_x
