@@ -9,23 +9,32 @@ Rows of J_c (7, nv), J_c qdot = 0:
   row n^T J_v (the wheel stays on the ground). Order: roll_1, normal_1, roll_2, ...
 Optionally, while the base is disabled, three more rows lock the braked wheels.
 
+J_c is constant. n, a_i, u_i and delta_i are all fixed in the base frame (a
+wheel spins about its axle), the wheel centres are points of the base, and
+Pinocchio's free-flyer velocity is the base twist in base axes. So
+u . v_contact = u_B . (v_b + w_b x p_i,B) + qdot_i u_B . (a_i,B x delta_i,B) and
+n . v_centre = z . (v_b + w_b x c_i,B): fixed coefficients. Hence
+Jdot_c qdot = 0 too. (tests/test_control_jacobians.py checks the rows against
+the material contact-point velocity by finite differences at random states.)
+
 The projections (A the mass matrix, U (12, nv) the actuated selection):
   Lambda_c = (J_c A^-1 J_c^T)^-1,  Jbar_c = A^-1 J_c^T Lambda_c,  N_c = I - Jbar_c J_c,
   phi* = U N_c A^-1 (U N_c)^T,  UNbar_c = A^-1 (U N_c)^T phi*^+,
 and the constrained dynamics A qddot + p = (U N_c)^T tau with
-  p = N_c^T (b + g) + J_c^T Lambda_c Jdot_c qdot.
+  p = N_c^T (b + g) + J_c^T Lambda_c Jdot_c qdot = N_c^T (b + g).
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 
 from control_core.dynamics import RobotDynamics
-from control_core.linalg import cross3, cross_rows, psd_pinv, spd_inverse
+from control_core.linalg import cross_rows, psd_pinv, spd_inverse
 
 
 class ConstrainedDynamics:
-    """J_c, its drift and the constrained projections of one tick (preallocated)."""
+    """J_c and the constrained projections of one tick (preallocated)."""
 
     NORMAL_ROWS = np.array([2, 4, 6])  # the wheels' normal rows in J_c
 
@@ -36,15 +45,14 @@ class ConstrainedDynamics:
         self.n_act = len(cm.actuated_v)
         self.selection = np.zeros((self.n_act, nv))  # U (12, nv)
         self.selection[np.arange(self.n_act), cm.actuated_v] = 1.0
-        self._wheel_v = np.array([w.v_index for w in cm.wheels])
-        self._biart = np.zeros(nv)
-        self._biart[cm.hip_v], self._biart[cm.thorax_v] = 1.0, -1.0
-        self._radii = np.array([w.radius for w in cm.wheels])
-        self._lock_rows = np.zeros((3, nv))
-        self._lock_rows[np.arange(3), self._wheel_v] = 1.0
+        rows = np.zeros((10, nv))
+        rows[0, cm.hip_v], rows[0, cm.thorax_v] = 1.0, -1.0
+        rows[1:7] = _contact_rows(cm)
+        rows[np.arange(7, 10), [w.v_index for w in cm.wheels]] = 1.0  # braked wheels: zero spin
+        self._rows = rows
         self.wheels_locked = False
-        self.jacobian = np.zeros((7, nv))  # J_c
-        self.drift = np.zeros(7)  # Jdot_c qdot
+        self.jacobian = rows[:7]  # J_c
+        self.drift = np.zeros(7)  # Jdot_c qdot (zero: J_c is constant)
         self.normal = np.array([0.0, 0.0, 1.0])
         self.phi_rank = self.n_act
 
@@ -58,25 +66,10 @@ class ConstrainedDynamics:
 
     # -- phase 1 -------------------------------------------------------------
     def update_configuration(self) -> None:
-        """J_c and the projections at the dynamics' configuration (all wheels at once)."""
-        d = self.dyn
-        n = d.base_rotation()[:, 2]
-        self.normal = n
-        _, axles, jac = d.wheel_block()
-        jv, jw = jac[:, :3], jac[:, 3:]
-        delta = -self._radii[:, None] * n  # (3, 3): contact point from each centre
-        u_raw = cross_rows(n, axles)
-        self._u_norm = np.sqrt(np.einsum("ij,ij->i", u_raw, u_raw))
-        u = u_raw / self._u_norm[:, None]
-        self._u, self._delta = u, delta
-        jc = np.empty((self.rows, d.nv))
-        jc[0] = self._biart
-        # u . (J_v - [delta]x J_w) = u . J_v - (u x delta) . J_w
-        jc[1:7:2] = np.einsum("ij,ijk->ik", u, jv) - np.einsum("ij,ijk->ik", cross_rows(u, delta), jw)
-        jc[2:7:2] = np.einsum("j,ijk->ik", n, jv)
-        if self.wheels_locked:
-            jc[7:] = self._lock_rows
-        self.jacobian = jc
+        """The projections at the dynamics' configuration."""
+        self.normal = self.dyn.base_rotation()[:, 2]
+        self.jacobian = self._rows[: self.rows]
+        self.drift = np.zeros(self.rows)
         self._project()
 
     def _project(self) -> None:
@@ -103,30 +96,33 @@ class ConstrainedDynamics:
 
     # -- phase 2 -------------------------------------------------------------
     def update_velocity(self) -> None:
-        """Jdot_c qdot and the constrained bias p at the dynamics' velocity.
-
-        The contact point is not a material point: u, n and delta turn with the
-        base (n, a fixed in it), so besides the material drift of the point the
-        derivative has u_dot . v_c and omega_w x delta_dot terms.
-        """
-        d = self.dyn
-        n, u, delta = self.normal, self._u, self._delta
-        _, w_base = d.base_velocity()
-        _, axles, _ = d.wheel_block()
-        v_centre, w_wheel, a_centre, alpha = d.wheel_motion()
-        n_dot = cross3(w_base, n)
-        axle_dot = cross_rows(w_base, axles)  # the axle turns with the base, not with the spin
-        u_raw_dot = cross_rows(n_dot, axles) + cross_rows(n, axle_dot)
-        u_dot = (u_raw_dot - u * np.einsum("ij,ij->i", u, u_raw_dot)[:, None]) / self._u_norm[:, None]
-        delta_dot = -self._radii[:, None] * n_dot
-        v_contact = v_centre + cross_rows(w_wheel, delta)
-        a_contact = a_centre + cross_rows(alpha, delta) + cross_rows(w_wheel, delta_dot)
-        drift = np.zeros(self.rows)
-        drift[1:7:2] = np.einsum("ij,ij->i", u_dot, v_contact) + np.einsum("ij,ij->i", u, a_contact)
-        drift[2:7:2] = v_centre @ n_dot + a_centre @ n
-        self.drift = drift
-        self.bias = self.null_c.T @ d.bias + self.jacobian.T @ (self.lambda_c @ drift)
+        """The constrained bias p = N_c^T (b + g) at the dynamics' velocity."""
+        self.bias = self.null_c.T @ self.dyn.bias
 
     def forward_dynamics(self, tau: np.ndarray) -> np.ndarray:
         """qddot (nv,) of eq. (4) for actuated torques tau (12,): the model-exact integrator's law."""
         return self.dyn.mass_inverse @ (self.un_c.T @ tau - self.bias)
+
+
+def _contact_rows(cm) -> np.ndarray:
+    """The 6 wheel rows of J_c (6, nv), from Pinocchio's frame Jacobians at the home configuration.
+
+    At home the base frame is the world's, so these world-axes rows are the
+    base-axes coefficients, the same at every configuration (module docstring).
+    """
+    model = cm.model
+    data = model.createData()
+    q = cm.neutral()
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    n = data.oMf[model.getFrameId("root")].rotation[:, 2]
+    rows = np.zeros((6, model.nv))
+    for i, wheel in enumerate(cm.wheels):
+        frame = model.getFrameId(wheel.name)
+        jac = pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED)
+        u = cross_rows(n, data.oMf[frame].rotation @ wheel.axle)
+        u /= np.linalg.norm(u)
+        delta = -wheel.radius * n
+        rows[2 * i] = u @ jac[:3] - cross_rows(u, delta) @ jac[3:]
+        rows[2 * i + 1] = n @ jac[:3]
+    return rows

@@ -29,7 +29,6 @@ class RobotDynamics:
         self.nv = cm.model.nv
         self._zero_a = np.zeros(self.nv)
         self._root_frame = self.model.getFrameId("root")
-        self._wheel_frames = [self.model.getFrameId(w.name) for w in cm.wheels]
         self.q = pin.neutral(self.model)
         self.v = np.zeros(self.nv)
         self.mass_inverse = np.zeros((self.nv, self.nv))  # A^-1 (nv, nv); the law needs only the inverse
@@ -38,8 +37,6 @@ class RobotDynamics:
         self._jacobians: dict[int, np.ndarray] = {}
         self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._wheel_block: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._wheel_motion: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # -- phase 1: positions ------------------------------------------------
     def set_configuration(self, q: np.ndarray) -> None:
@@ -49,8 +46,6 @@ class RobotDynamics:
         self._jacobians: dict[int, np.ndarray] = {}
         self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._wheel_block = None
-        self._wheel_motion = None
         pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
         pin.jacobianCenterOfMass(m, d, False)
@@ -78,30 +73,6 @@ class RobotDynamics:
     def base_jacobian(self) -> np.ndarray:
         return self.frame_jacobian(self._root_frame)
 
-    def wheel_block(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """All wheels at once: centres (3, 3) m, unit axles (3, 3), Jacobians (3, 6, nv), world axes."""
-        if self._wheel_block is None:
-            frames = [self.data.oMf[f] for f in self._wheel_frames]
-            self._wheel_block = (
-                np.array([f.translation for f in frames]),
-                np.array([f.rotation @ w.axle for f, w in zip(frames, self.cm.wheels, strict=True)]),
-                np.array([self.frame_jacobian(f) for f in self._wheel_frames]),
-            )
-        return self._wheel_block
-
-    def wheel_motion(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """All wheels at once: centre velocity, angular velocity, centre drift, angular drift, each (3, 3)."""
-        if self._wheel_motion is None:
-            vel = [self.frame_velocity(f) for f in self._wheel_frames]
-            acc = [self.frame_drift(f) for f in self._wheel_frames]
-            self._wheel_motion = (
-                np.array([v[0] for v in vel]),
-                np.array([v[1] for v in vel]),
-                np.array([a[0] for a in acc]),
-                np.array([a[1] for a in acc]),
-            )
-        return self._wheel_motion
-
     def com(self) -> np.ndarray:
         return self.data.com[0]
 
@@ -115,7 +86,6 @@ class RobotDynamics:
         m, d = self.model, self.data
         self.v = v
         self._velocities, self._drifts = {}, {}
-        self._wheel_motion = None
         self.bias = pin.nonLinearEffects(m, d, self.q, v).copy()
         pin.forwardKinematics(m, d, self.q, v, self._zero_a)
         pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)

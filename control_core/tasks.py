@@ -92,8 +92,9 @@ class ComTask(Task):
     base, so the offset is measured in axes that turn with it: in world axes the
     offset of a yawing robot changes without any change in balance, and the
     controller would "balance" by spinning the base.
-    The contact points are geometric, not material: p_i moves with the base and
-    the wheel centre, not with the spin, so J_p = J_centre + R [n]x J_w,base.
+    The contact points are geometric, not material: each is fixed in the base
+    frame, and so is their centroid (the model's `support_centre` frame), so
+    Pinocchio gives its Jacobian and drift as those of a base point.
     Goal zero: the COM over the middle of the support triangle.
     """
 
@@ -102,21 +103,14 @@ class ComTask(Task):
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         rot = dyn.base_rotation()
-        n = rot[:, 2]
         jw_base = dyn.base_jacobian()[3:]
         _, w = dyn.base_velocity()
         _, alpha = dyn.base_drift()
-        n_ddot = cross3(alpha, n) + cross3(w, cross3(w, n))
-        centres, _, jac = dyn.wheel_block()
-        a_centres = dyn.wheel_motion()[2]
-        radius = float(np.mean([w.radius for w in dyn.cm.wheels]))
-        centroid = centres.mean(axis=0) - radius * n
-        j_centroid = jac[:, :3].mean(axis=0) + radius * skew(n) @ jw_base
-        a_centroid = a_centres.mean(axis=0) - radius * n_ddot
-        d = (dyn.com() - centroid)[:2]
-        j_d = (dyn.com_jacobian() - j_centroid)[:2]
+        support = dyn.cm.support_frame
+        d = (dyn.com() - dyn.frame_position(support))[:2]
+        j_d = dyn.com_jacobian()[:2] - dyn.frame_jacobian(support)[:2]
         d_dot = j_d @ dyn.v
-        dd_drift = (dyn.com_drift() - a_centroid)[:2]
+        dd_drift = (dyn.com_drift() - dyn.frame_drift(support)[0])[:2]
         heading, j_psi, psi_dot, psi_ddot = _heading(rot, w, alpha, jw_base)
         h, h_perp = heading, np.array([-heading[1], heading[0]])
         x = np.array([h @ d, h_perp @ d])

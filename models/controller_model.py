@@ -45,12 +45,16 @@ class ControllerModel:
     nq = 20, nv = 19: free flyer (7 / 6), wheels (3), waist, hip, thorax, arm (7).
     actuated_v: (12,) velocity indices in ACTUATED_JOINTS order.
     torque_limits: (12,) N m, the drives' limits in the same order.
+    support_frame: the centroid of the three wheel contact points, a frame of the
+    base (each contact point, wheel centre - r n with n the base z-axis, is fixed
+    in the base frame, whatever the wheels' spin).
     """
 
     model: pin.Model
     wheels: tuple[Wheel, ...]
     hand_frame: int
     imu_frame: int
+    support_frame: int
     actuated_joints: tuple[str, ...]
     actuated_v: np.ndarray
     hip_v: int
@@ -99,11 +103,20 @@ def build_controller_model(source: Path | None = None, parameters: Path = DEFAUL
     for frame in ("hand", "imu"):
         if not model.existFrame(frame):
             raise ModelError(f"controller model has no frame {frame!r}")
+    root = model.getJointId("root")
+    if any(model.parents[w.joint_id] != root for w in wheels):
+        raise ModelError("controller model: every wheel joint must hang from the root joint")
+    centroid = np.mean([model.jointPlacements[w.joint_id].translation for w in wheels], axis=0)
+    centroid[2] -= np.mean([w.radius for w in wheels])
+    support_frame = model.addFrame(
+        pin.Frame("support_centre", root, model.getFrameId("root"), pin.SE3(np.eye(3), centroid), pin.OP_FRAME)
+    )
     return ControllerModel(
         model=model,
         wheels=wheels,
         hand_frame=model.getFrameId("hand"),
         imu_frame=model.getFrameId("imu"),
+        support_frame=support_frame,
         actuated_joints=ACTUATED_JOINTS,
         actuated_v=np.array([model.idx_vs[model.getJointId(j)] for j in ACTUATED_JOINTS]),
         hip_v=int(model.idx_vs[model.getJointId("hip")]),

@@ -109,12 +109,30 @@ def test_contact_rows_are_the_material_contact_point_velocity(dyn):
             assert np.allclose(jc[2 + 2 * i], n @ fd_centre, atol=1e-7)
 
 
-def test_constraint_drift_by_finite_differences(dyn):
+def world_contact_rows(dyn, q):
+    """The wheel rows of J_c from Pinocchio's world-axes frame Jacobians at q (independent of the constant rows)."""
+    model, data = dyn.model, dyn.model.createData()
+    pin.computeJointJacobians(model, data, q)
+    pin.updateFramePlacements(model, data)
+    n = data.oMf[model.getFrameId("root")].rotation[:, 2]
+    rows = []
+    for wheel in dyn.cm.wheels:
+        frame = model.getFrameId(wheel.name)
+        jac = pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED)
+        u = np.cross(n, data.oMf[frame].rotation @ wheel.axle)
+        u /= np.linalg.norm(u)
+        rows += [u @ jac[:3] - np.cross(u, -wheel.radius * n) @ jac[3:], n @ jac[:3]]
+    return np.array(rows)
+
+
+def test_constraint_rows_are_constant_and_their_drift_is_zero(dyn):
+    """In Pinocchio's base-axes velocity the contact rows do not depend on q, so Jdot_c qdot = 0."""
     model = dyn.model
     rng = np.random.default_rng(21)
     for _ in range(5):
         q, v = random_state(dyn.cm, rng)
-        drift = constraint_at(dyn, q, v).drift.copy()
-        plus = constraint_at(dyn, pin.integrate(model, q, v * EPS), v).jacobian @ v
-        minus = constraint_at(dyn, pin.integrate(model, q, -v * EPS), v).jacobian @ v
-        assert np.allclose(drift, (plus - minus) / (2 * EPS), atol=1e-6)
+        cons = constraint_at(dyn, q, v)
+        assert np.allclose(cons.jacobian[1:7], world_contact_rows(dyn, q), atol=1e-12)
+        plus = world_contact_rows(dyn, pin.integrate(model, q, v * EPS)) @ v
+        minus = world_contact_rows(dyn, pin.integrate(model, q, -v * EPS)) @ v
+        assert np.allclose(cons.drift, 0.0) and np.allclose((plus - minus) / (2 * EPS), 0.0, atol=1e-6)
