@@ -22,6 +22,7 @@ every predicted normal force above min_normal_force.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -91,6 +92,7 @@ class WholeBodyController:
         self._prev_phi: np.ndarray | None = None
         self._prev_rank = -1
         self._last_tau = np.zeros(len(self.limits))
+        self._identity = np.eye(constraints.n_act)
 
     def reset(self) -> None:
         """Forget the time history (Phi_dot) and the held torque, e.g. after re-enabling."""
@@ -102,28 +104,30 @@ class WholeBodyController:
         cons, dyn = self.cons, self.cons.dyn
         phi, unbar = cons.phi, cons.unbar_c
         a_inv_p = dyn.mass_inverse @ cons.bias
-        null = np.eye(cons.n_act)
-        levels, refs, reports = [], [], []
+        null = self._identity
+        levels, reports = [], []
         for task in self.tasks:
             state: TaskState = task.evaluate(dyn)
-            j_star = state.jacobian @ unbar
-            c = state.jacobian @ a_inv_p - state.drift
-            xdot = state.jacobian @ dyn.v
+            jac = state.jacobian
+            j_star = jac @ unbar
+            c = jac @ a_inv_p - state.drift
+            xdot = jac @ dyn.v
             j_prec = j_star @ null
-            metric = j_prec @ phi @ j_prec.T
+            phi_jt = phi @ j_prec.T
+            metric = j_prec @ phi_jt
             # Scale of the task unprojected: trace(J* phi* J*^T), to tell round-off from room.
-            scale = float(np.sum(j_star * (j_star @ phi)))
+            scale = float((j_star @ phi).ravel() @ j_star.ravel())
             if self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
                 lam, rank, proj = psd_pinv(metric, task.singular_threshold, scale, with_projector=True)
                 a_ref = self._self_motion_reference(task, state, xdot, proj, rank)
             else:
                 lam, rank = psd_pinv(metric, task.singular_threshold, scale)
                 a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
-            null = null - phi @ j_prec.T @ lam @ j_prec
-            levels.append((j_star, c, j_prec, lam, task.yields))
-            refs.append(a_ref)
+            gain = j_prec.T @ lam  # J*_{k|prec}^T Lambda*_{k|prec} (12, dim)
+            null = null - (phi @ gain) @ j_prec
+            levels.append((j_star, c, gain, a_ref, task.yields))
             reports.append(LevelReport(task.name, state.x - task.goal, xdot, a_ref, rank))
-        tau, hold = self._torques(levels, refs)
+        tau, hold = self._torques(levels)
         scale = 1.0
         if self.min_normal_force is not None:
             # The law is affine in the references: between holding every task's
@@ -133,34 +137,40 @@ class WholeBodyController:
             tau = hold + scale * (tau - hold)
         return self._limit(tau, tuple(reports), scale)
 
-    def _torques(self, levels: list, refs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    def _torques(self, levels: list) -> tuple[np.ndarray, np.ndarray]:
         """The law's torque (12,) and the hold torque (12,): the same with every reference zero.
 
-        A yielding level cancels only the hold part of the higher levels' torque
-        (so gravity and the other biases are compensated once), not the part
-        their references add: the higher tasks may move it.
+        Both are carried as the two columns of one (12, 2) array. A yielding
+        level cancels only the hold part of the higher levels' torque (so
+        gravity and the other biases are compensated once), not the part their
+        references add: the higher tasks may move it.
         """
         phi = self.cons.phi
-        tau = np.zeros(self.cons.n_act)
-        hold = np.zeros(self.cons.n_act)
-        for (j_star, c, j_prec, lam, yields), a_ref in zip(levels, refs, strict=True):
-            hold_effect = j_star @ (phi @ hold)
-            cancel = hold_effect if yields else j_star @ (phi @ tau)
-            tau = tau + j_prec.T @ (lam @ (a_ref + c - cancel))
-            hold = hold + j_prec.T @ (lam @ (c - hold_effect))
-        return tau, hold
+        both = np.zeros((self.cons.n_act, 2))  # columns: tau, hold
+        for j_star, c, gain, a_ref, yields in levels:
+            effect = j_star @ (phi @ both)  # what the higher levels do to this task (dim, 2)
+            rhs = c[:, None] - effect
+            rhs[:, 0] += a_ref
+            if yields:
+                rhs[:, 0] += effect[:, 0] - effect[:, 1]
+            both = both + gain @ rhs
+        return both[:, 0], both[:, 1]
 
     def normal_forces(self, tau: np.ndarray) -> np.ndarray:
-        """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,)."""
-        c, d = self.cons, self.cons.dyn
-        lam = c.lambda_c @ (c.jacobian @ (d.mass_inverse @ (c.selection.T @ tau - d.bias)) + c.drift)
-        # A q_ddot + ... + J_c^T lambda = U^T tau: the ground pushes along n with -lambda.
-        return -lam[c.NORMAL_ROWS]
+        """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,).
+
+        From A q_ddot + b + J_c^T lambda = U^T tau and J_c q_ddot + Jdot_c qdot = 0:
+        lambda = Jbar_c^T (U^T tau - b) + Lambda_c Jdot_c qdot; the ground pushes along n with -lambda.
+        """
+        c = self.cons
+        rows = c.NORMAL_ROWS
+        k = c.jbar_c[:, rows].T  # (3, nv)
+        return k @ c.dyn.bias - k[:, c.dyn.cm.actuated_v] @ tau - (c.lambda_c @ c.drift)[rows]
 
     def _support_scale(self, hold: np.ndarray, full: np.ndarray) -> float:
         f_hold, f_full = self.normal_forces(hold), self.normal_forces(full)
         scale = 1.0
-        for fh, ff in zip(f_hold, f_full, strict=True):
+        for fh, ff in zip(f_hold.tolist(), f_full.tolist(), strict=True):
             if ff < self.min_normal_force and fh > ff:
                 scale = min(scale, max(0.0, (fh - self.min_normal_force) / (fh - ff)))
         return scale
@@ -185,7 +195,7 @@ class WholeBodyController:
         return ControlOutput(held, held, np.abs(held) >= self.limits, (), valid=False, support_scale=0.0)
 
     def _limit(self, tau: np.ndarray, reports: tuple[LevelReport, ...], scale: float) -> ControlOutput:
-        if not np.all(np.isfinite(tau)):
+        if not math.isfinite(tau.sum()):  # a NaN or an infinity anywhere
             held = self._last_tau.copy()
             return ControlOutput(held, tau, np.abs(held) >= self.limits, reports, valid=False, support_scale=0.0)
         clipped = np.minimum(np.maximum(tau, -self.limits), self.limits)

@@ -55,12 +55,9 @@ WHEELS = slice(0, 3)
 
 def feedback_is_sane(fb: BusFeedback) -> bool:
     """Finite encoders and rates, and a unit IMU quaternion (within 10 %)."""
-    return bool(
-        np.all(np.isfinite(fb.position))
-        and np.all(np.isfinite(fb.velocity))
-        and np.all(np.isfinite(fb.imu_quat))
-        and abs(float(np.linalg.norm(fb.imu_quat)) - 1.0) < 0.1
-    )
+    quat = fb.imu_quat
+    # A sum is finite only if every term is (one check instead of three).
+    return math.isfinite(fb.position.sum() + fb.velocity.sum() + quat.sum()) and 0.81 < quat @ quat < 1.21
 
 
 @dataclass(frozen=True)
@@ -160,7 +157,7 @@ class ControlCore:
             (self.posture, NOMINAL_POSTURE, POSTURE_GOAL_SPEED),
         ):
             step = target - task.goal
-            dist = float(np.linalg.norm(step))
+            dist = math.sqrt(step @ step)
             limit = speed * self.dt
             task.set_goal(target if dist <= limit else task.goal + step * (limit / dist))
         self._glide_gains(intent)

@@ -11,12 +11,24 @@ quantities are LOCAL_WORLD_ALIGNED (origin at the point, axes of the world).
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import numpy as np
 import pinocchio as pin
 
 from models.controller_model import ControllerModel
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class Heading(NamedTuple):
+    """The base's heading on the floor: h (2,) unit, J_psi (nv,), psi_dot (rad/s), drift psi_ddot (rad/s^2)."""
+
+    h: np.ndarray
+    jacobian: np.ndarray
+    rate: float
+    drift: float
 
 
 class RobotDynamics:
@@ -37,6 +49,7 @@ class RobotDynamics:
         self._jacobians: dict[int, np.ndarray] = {}
         self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._heading: Heading | None = None
 
     # -- phase 1: positions ------------------------------------------------
     def set_configuration(self, q: np.ndarray) -> None:
@@ -46,6 +59,7 @@ class RobotDynamics:
         self._jacobians: dict[int, np.ndarray] = {}
         self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._heading = None
         pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
         pin.jacobianCenterOfMass(m, d, False)
@@ -86,6 +100,7 @@ class RobotDynamics:
         m, d = self.model, self.data
         self.v = v
         self._velocities, self._drifts = {}, {}
+        self._heading = None
         self.bias = pin.nonLinearEffects(m, d, self.q, v).copy()
         pin.forwardKinematics(m, d, self.q, v, self._zero_a)
         pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)
@@ -113,3 +128,33 @@ class RobotDynamics:
 
     def com_drift(self) -> np.ndarray:
         return self.data.acom[0]
+
+    def heading(self) -> Heading:
+        """The base heading psi = atan2(R10, R00) and its rate terms (cached per tick).
+
+        With the base x-axis r0 = (a, b, c) and r0_dot = w x r0: psi_dot = g . w,
+        g = (-c a, -c b, rho^2) / rho^2, rho^2 = a^2 + b^2; the drift is
+        psi_ddot = g_dot . w + g . alpha at zero joint acceleration.
+        """
+        if self._heading is None:
+            rot = self.base_rotation()
+            _, w = self.base_velocity()
+            _, alpha = self.base_drift()
+            a, b, c = rot[:, 0]
+            wx, wy, wz = w
+            da, db, dc = wy * c - wz * b, wz * a - wx * c, wx * b - wy * a  # w x r0
+            rho2 = a * a + b * b
+            drho2 = 2 * (a * da + b * db)
+            g = np.array([-c * a, -c * b, rho2]) / rho2
+            g_dot = np.array(
+                [
+                    -(dc * a + c * da) / rho2 + c * a * drho2 / rho2**2,
+                    -(dc * b + c * db) / rho2 + c * b * drho2 / rho2**2,
+                    0.0,
+                ]
+            )
+            rho = math.sqrt(rho2)
+            self._heading = Heading(
+                np.array([a / rho, b / rho]), g @ self.base_jacobian()[3:], float(g @ w), float(g_dot @ w + g @ alpha)
+            )
+        return self._heading

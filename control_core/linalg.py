@@ -42,8 +42,8 @@ def psd_pinv(
     s, vecs = np.linalg.eigh(a)
     s_max = max(float(s[-1]), 1e-300)
     keep = s > RANK_RTOL * max(s_max, scale)
-    lam2 = np.maximum((threshold * s_max) ** 2 - s * s, 0.0)
-    s_inv = np.divide(s, s * s + lam2, out=np.zeros_like(s), where=keep)
+    # s^2 + lam^2 = max(s^2, (t s_max)^2): one maximum instead of the damping term.
+    s_inv = np.where(keep, s / np.maximum(s * s, max((threshold * s_max) ** 2, 1e-300)), 0.0)
     inverse = (vecs * s_inv) @ vecs.T
     rank = int(np.count_nonzero(keep))
     if with_projector:  # the orthogonal projector onto the kept range, from the same decomposition

@@ -102,16 +102,12 @@ class ComTask(Task):
     max_error, singular_threshold = 0.05, 0.02
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        rot = dyn.base_rotation()
-        jw_base = dyn.base_jacobian()[3:]
-        _, w = dyn.base_velocity()
-        _, alpha = dyn.base_drift()
         support = dyn.cm.support_frame
         d = (dyn.com() - dyn.frame_position(support))[:2]
         j_d = dyn.com_jacobian()[:2] - dyn.frame_jacobian(support)[:2]
         d_dot = j_d @ dyn.v
         dd_drift = (dyn.com_drift() - dyn.frame_drift(support)[0])[:2]
-        heading, j_psi, psi_dot, psi_ddot = _heading(rot, w, alpha, jw_base)
+        heading, j_psi, psi_dot, psi_ddot = dyn.heading()
         h, h_perp = heading, np.array([-heading[1], heading[0]])
         x = np.array([h @ d, h_perp @ d])
         y = np.array([h @ d_dot, h_perp @ d_dot])
@@ -125,26 +121,6 @@ class ComTask(Task):
             - psi_dot**2 * x
         )
         return TaskState(x=x, jacobian=jacobian, drift=drift)
-
-
-def _heading(rot: np.ndarray, w: np.ndarray, alpha: np.ndarray, jw_base: np.ndarray):
-    """The base heading on the floor and its rate terms.
-
-    psi = atan2(R10, R00) (the base x-axis r0 = (a, b, c)); with r0_dot = w x r0,
-    psi_dot = g . w, g = (-c a, -c b, rho^2) / rho^2, rho^2 = a^2 + b^2.
-    Returns h (2,), J_psi (nv,), psi_dot and the drift psi_ddot = g_dot . w + g . alpha.
-    """
-    r0 = rot[:, 0]
-    a, b, c = r0
-    rho2 = a * a + b * b
-    g = np.array([-c * a, -c * b, rho2]) / rho2
-    da, db, dc = cross3(w, r0)
-    drho2 = 2 * (a * da + b * db)
-    g_dot = np.array(
-        [-(dc * a + c * da) / rho2 + c * a * drho2 / rho2**2, -(dc * b + c * db) / rho2 + c * b * drho2 / rho2**2, 0.0]
-    )
-    rho = np.sqrt(rho2)
-    return np.array([a, b]) / rho, g @ jw_base, float(g @ w), float(g_dot @ w + g @ alpha)
 
 
 class HandWorldTask(Task):
@@ -231,11 +207,9 @@ class BaseTask(Task):
     singular_threshold, yields = 1e-4, True
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        rot = dyn.base_rotation()
         j_base = dyn.base_jacobian()
-        _, w = dyn.base_velocity()
-        a_lin, alpha = dyn.base_drift()
-        heading, j_psi, _, psi_ddot = _heading(rot, w, alpha, j_base[3:])
+        a_lin, _ = dyn.base_drift()
+        heading, j_psi, _, psi_ddot = dyn.heading()
         return TaskState(
             x=np.array([*dyn.base_position()[:2], np.arctan2(heading[1], heading[0])]),
             jacobian=np.vstack([j_base[:2], j_psi]),
