@@ -98,8 +98,7 @@ def build_controller_model(source: Path | None = None, parameters: Path = DEFAUL
         )
         for name in WHEEL_JOINTS
     )
-    limits = {f"wheel_{i + 1}": p.base.wheel_torque_limit for i in range(p.base.wheel_count)}
-    limits |= {link.name: link.effort for link in p.torso + p.arm if link.axis is not None}
+    limits = p.torque_limits()
     for frame in ("hand", "imu"):
         if not model.existFrame(frame):
             raise ModelError(f"controller model has no frame {frame!r}")

@@ -325,8 +325,7 @@ def build_robot(p: Parameters, variant: WheelVariant) -> ET.Element:
              solref=fmt(*p.contact.brake_solref), solimp="0.999 0.9999 0.001")  # fmt: skip
 
     actuator = _sub(root, "actuator")
-    limits = {f"wheel_{i + 1}": b.wheel_torque_limit for i in range(b.wheel_count)}
-    limits |= {link.name: link.effort for link in p.torso + p.arm if link.axis is not None}
+    limits = p.torque_limits()
     for joint in ACTUATED_JOINTS:
         _sub(actuator, "motor", name=joint, joint=joint, ctrlrange=fmt(-limits[joint], limits[joint]))
 

@@ -117,6 +117,11 @@ class Parameters:
     noslip_iterations: int
     source: Path
 
+    def torque_limits(self) -> dict[str, float]:
+        """N m by joint name: the wheels' drive limit and each torso and arm joint's effort."""
+        limits = {f"wheel_{i + 1}": self.base.wheel_torque_limit for i in range(self.base.wheel_count)}
+        return limits | {link.name: link.effort for link in self.torso + self.arm if link.axis is not None}
+
 
 def _get(table: dict, key: str, where: str):
     if key not in table:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,20 @@ def _scenario(args: argparse.Namespace) -> int:
     return 1 if any(m["tipped"] for m in results) else 0
 
 
+def _bus_load(args: argparse.Namespace) -> int:
+    from hw_bridge.bus_load import bus_loads, check_bus_load, format_bus_loads
+    from hw_bridge.topology import load_topology
+
+    topology = load_topology(args.topology)  # a TopologyError is a ValueError: main reports it, exit 2
+    print(format_bus_loads(bus_loads(topology)))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_bus_load(topology)  # a BusLoadError (> 100 %) likewise
+    for w in caught:
+        print(f"workstation: warning: {w.message}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="workstation", description="Dreamer teleoperation workstation")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -54,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     scenario.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out)")
     scenario.add_argument("--speed", type=float, default=0.35, help="lead speed along the ground, m/s (default 0.35)")
     scenario.set_defaults(run=_scenario)
+    bus_load = sub.add_parser("bus-load", help="print each CAN bus's worst-case load for a topology")
+    bus_load.add_argument("topology", nargs="?", default="sim", help="a preset (sim, vcan, real) or a TOML file")
+    bus_load.set_defaults(run=_bus_load)
     return parser
 
 
