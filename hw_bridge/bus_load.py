@@ -17,12 +17,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hw_bridge.errors import BusLoadError
+from hw_bridge.pdo import DRIVE_RPDO1, DRIVE_TPDO1, DRIVE_TPDO2, IMU_TPDO1, IMU_TPDO2, IMU_TPDO3
 from hw_bridge.topology import BusSpec, Topology, load_topology
 
-# PDO payloads, bytes: the mapping in hw_bridge/PROTOCOL.md ("Drive PDOs", "IMU PDOs").
-# The one place to switch to hw_bridge.pdo's sizes once its codecs land.
-DRIVE_PDO_BYTES = {"RPDO1": 4, "TPDO1": 8, "TPDO2": 4}
-IMU_PDO_BYTES = {"TPDO1": 8, "TPDO2": 6, "TPDO3": 6}
+# PDO payloads, bytes: the default mappings of hw_bridge/PROTOCOL.md, as the codecs pack them.
+DRIVE_PDO_BYTES = {"RPDO1": DRIVE_RPDO1.size, "TPDO1": DRIVE_TPDO1.size, "TPDO2": DRIVE_TPDO2.size}
+IMU_PDO_BYTES = {"TPDO1": IMU_TPDO1.size, "TPDO2": IMU_TPDO2.size, "TPDO3": IMU_TPDO3.size}
 SYNC_BYTES = 0  # classical frame, also on an FD bus
 HEARTBEAT_BYTES = 1  # NMT state, classical frame
 
