@@ -15,7 +15,9 @@ operator's Intent into drive commands without jumps:
   law's over CROSSFADE_S (the same for a change of posture law);
 - while the base is disabled its braked wheels are constraints of the model;
 - a non-finite law, or a cycle of non-finite feedback, holds the previous
-  torque; if that lasts FAULT_HOLD_S, every drive is disabled.
+  torque; if that lasts FAULT_HOLD_S, every drive is disabled;
+- a drive fault in the feedback (a latched EMCY, lost feedback) disables every
+  drive, like an e-stop, for as long as it is reported.
 """
 
 from __future__ import annotations
@@ -192,7 +194,7 @@ class ControlCore:
         """Phase 1: the state, and every model term of this tick."""
         intent = self.intents.get()
         self._intent = intent  # one snapshot for the whole tick
-        self.cons.set_wheels_locked(not (intent.base_enabled and not intent.estop))
+        self.cons.set_wheels_locked(not (intent.base_enabled and not intent.estop and not fb.fault.any()))
         self._feedback_ok = feedback_is_sane(fb)
         if self._feedback_ok:
             self._last_estimate = self.estimator.update(fb)
@@ -201,11 +203,14 @@ class ControlCore:
     def control(self, fb: BusFeedback, est: EstimatedState) -> tuple[DriveCommand, TickReport]:
         """Phase 2: the drive commands for the estimated state."""
         intent = self._intent
-        active = intent.upper_body_enabled and not intent.estop
+        # A drive fault (latched by the bus master, or a drive in Fault) stops everything
+        # until the operator resets it: brakes and dynamic braking hold the robot.
+        stopped = intent.estop or bool(fb.fault.any())
+        active = intent.upper_body_enabled and not stopped
         self._ramp = min(self._ramp + self.dt / ENABLE_RAMP_S, 1.0) if active else 0.0
         self._apply_intent(intent, active, ramped=self._ramp >= 1.0)
         enable = np.zeros(12, bool)
-        if not intent.estop:
+        if not stopped:
             enable[UPPER] = intent.upper_body_enabled
             enable[WHEELS] = intent.base_enabled
         self._update_parking(intent, active)

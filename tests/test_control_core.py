@@ -122,3 +122,14 @@ def test_malformed_feedback_holds_then_disables(standing):
     assert not command.enable.any(), "a fault that lasts disables every drive"
     quat_bad = dataclasses.replace(good, imu_quat=np.array([2.0, 0.0, 0.0, 0.0]))
     assert not core.tick(quat_bad)[1].valid
+
+
+def test_a_reported_drive_fault_disables_every_drive_until_it_clears(standing):
+    _, backend, _, core, _ = standing
+    good = backend.read()
+    fault = np.zeros(12, bool)
+    fault[7] = True  # one arm drive
+    command, _ = core.tick(dataclasses.replace(good, fault=fault))
+    assert not command.enable.any() and not command.torque.any()
+    command, _ = core.tick(good)
+    assert command.enable.all(), "once the fault is cleared (operator reset) the drives come back"

@@ -22,15 +22,15 @@ WHEEL_OFF_BOUND_S = 0.4
 @pytest.fixture(scope="module")
 def transition_run():
     """Enabled 0.74 m before the ramp's foot, led by the hand at 0.35 m/s until the front wheels are on it."""
-    run = ScenarioRun("slope8", start_x=0.5)
-    run.intents.update(upper_body_enabled=True, base_enabled=True)
-    run.phase("settle")
-    run.wait(0.8)
-    path, operate = operator(run, 0.35, HandMode.GUIDE)
-    path.direction = 1
-    run.phase("lead up")
-    run.run_until(lambda: run.world.data.qpos[0] >= run.terrain.ramp_start_x + 0.3, operate)
-    run.phase("end")
+    with ScenarioRun("slope8", start_x=0.5) as run:
+        run.intents.update(upper_body_enabled=True, base_enabled=True)
+        run.phase("settle")
+        run.wait(0.8)
+        path, operate = operator(run, 0.35, HandMode.GUIDE)
+        path.direction = 1
+        run.phase("lead up")
+        run.run_until(lambda: run.world.data.qpos[0] >= run.terrain.ramp_start_x + 0.3, operate)
+        run.phase("end")
     return run
 
 

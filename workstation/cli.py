@@ -31,7 +31,7 @@ def _drive(args: argparse.Namespace) -> int:
 def _scenario(args: argparse.Namespace) -> int:
     from workstation.scenarios import run_scenario
 
-    results = run_scenario(args.name, speed=args.speed, out=args.out)
+    results = run_scenario(args.name, speed=args.speed, out=args.out, direct=args.direct)
     for m in results:
         print(f"{m['scenario']}: wrote {m['output_dir']}")
         for key, value in m.items():
@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     scenario.add_argument("name", choices=("slope-guide", "slope-goal", "stand"))
     scenario.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out)")
     scenario.add_argument("--speed", type=float, default=0.35, help="lead speed along the ground, m/s (default 0.35)")
+    scenario.add_argument(
+        "--direct", action="store_true", help="reach the simulated robot without the CAN bridge (for comparison)"
+    )
     scenario.set_defaults(run=_scenario)
     bus_load = sub.add_parser("bus-load", help="print each CAN bus's worst-case load for a topology")
     bus_load.add_argument("topology", nargs="?", default="sim", help="a preset (sim, vcan, real) or a TOML file")

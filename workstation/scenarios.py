@@ -13,23 +13,23 @@ import json
 import math
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 import models
-from control_core.backend import Backend
 from control_core.core import ControlCore, TickReport
 from control_core.dynamics import RobotDynamics
 from control_core.intent import HandMode, IntentBox
 from control_core.loop import ControlLoop
 from control_core.tasks import ComTask, Gains
-from hw_bridge.direct import DirectBackend
 from hw_bridge.sim_world import SimWorld
 from models.controller_model import build_controller_model
 from models.state_conversion import StateMap
 from workstation.operator import Grip, GuidePath
+from workstation.robot_link import open_link
 
 PERIOD_S = 1e-3
 UPPER_ON_S, BASE_ON_S, LEAD_S = 2.0, 3.0, 5.0
@@ -70,12 +70,14 @@ class Recorder:
 class ScenarioRun:
     """One scripted run on one scene."""
 
-    def __init__(self, scene: str, start_x: float = 0.0, backend_factory: Callable[[SimWorld], Backend] | None = None):
+    def __init__(self, scene: str, start_x: float = 0.0, direct: bool = False) -> None:
         self.world = SimWorld(scene, PERIOD_S)
         if start_x:
             self.world.place_base(start_x)
         self.terrain = models.terrain(scene)
-        self.backend = (backend_factory or DirectBackend)(self.world)
+        self._exit = ExitStack()
+        self.link = self._exit.enter_context(open_link(self.world, direct))
+        self.backend = self.link.backend
         self.cm = build_controller_model()
         self.intents = IntentBox()
         self.core = ControlCore(self.cm, PERIOD_S, self.intents, self.world.data.qpos[0:3].copy())
@@ -88,6 +90,16 @@ class ScenarioRun:
         self.grip_force = np.zeros(3)
         self.grip_point = np.full(3, np.nan)
         self._wall_start = time.perf_counter()
+
+    def close(self) -> None:
+        """Shut the robot link down (the bridge's buses and threads)."""
+        self._exit.close()
+
+    def __enter__(self) -> ScenarioRun:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
 
     def realtime_factor(self) -> float:
         """Simulated time per wall-clock time of the whole run (control, physics and recording)."""
@@ -208,29 +220,29 @@ def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> None:
     run.phase("end")
 
 
-def slope_guide(speed: float) -> ScenarioRun:
-    run = ScenarioRun("slope8")
-    _power_up(run)
-    _lead(run, speed, HandMode.GUIDE)
+def slope_guide(speed: float, direct: bool = False) -> ScenarioRun:
+    with ScenarioRun("slope8", direct=direct) as run:
+        _power_up(run)
+        _lead(run, speed, HandMode.GUIDE)
     return run
 
 
-def slope_goal(speed: float) -> ScenarioRun:
-    run = ScenarioRun("slope8")
-    run.intents.update(hand_mode=HandMode.GOAL)
-    _power_up(run)
-    _lead(run, speed, HandMode.GOAL)
+def slope_goal(speed: float, direct: bool = False) -> ScenarioRun:
+    with ScenarioRun("slope8", direct=direct) as run:
+        run.intents.update(hand_mode=HandMode.GOAL)
+        _power_up(run)
+        _lead(run, speed, HandMode.GOAL)
     return run
 
 
-def stand(scene: str, start_x: float, seconds: float = 20.0) -> ScenarioRun:
-    run = ScenarioRun(scene, start_x)
-    run.intents.update(upper_body_enabled=True, base_enabled=True)
-    run.phase("settle")  # enabling on the ramp leans the torso forward: the base shifts ~2 cm
-    run.wait(STAND_SETTLE_S)
-    run.phase("stand")
-    run.wait(seconds)
-    run.phase("end")
+def stand(scene: str, start_x: float, seconds: float = 20.0, direct: bool = False) -> ScenarioRun:
+    with ScenarioRun(scene, start_x, direct=direct) as run:
+        run.intents.update(upper_body_enabled=True, base_enabled=True)
+        run.phase("settle")  # enabling on the ramp leans the torso forward: the base shifts ~2 cm
+        run.wait(STAND_SETTLE_S)
+        run.phase("stand")
+        run.wait(seconds)
+        run.phase("end")
     return run
 
 
@@ -260,7 +272,7 @@ def metrics(run: ScenarioRun, name: str) -> dict:
     posture = a["posture_error"][-1]
     m = {
         "scenario": name,
-        "path": "direct",
+        "path": run.link.path,
         "com_error_max_m": float(com[driven].max()),
         "com_error_rms_m": float(np.sqrt(np.mean(com[driven] ** 2))),
         "hand_error_max_m": float(hand_err[driven].max()),
@@ -341,8 +353,9 @@ def _report(run: ScenarioRun, m: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def run_scenario(name: str, speed: float = 0.35, out: Path | None = None) -> list[dict]:
-    """Run a scenario; returns its metrics (two sets for `stand`) and writes outputs under out."""
+def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, direct: bool = False) -> list[dict]:
+    """Run a scenario through the CAN bridge (or, direct, without it); returns its metrics (two sets for
+    `stand`) and writes outputs under out."""
     if name not in SCENARIOS:
         raise ScenarioError(f"scenario {name!r}: expected one of {', '.join(SCENARIOS)}")
     if not (0.05 <= speed <= 1.0):
@@ -350,9 +363,9 @@ def run_scenario(name: str, speed: float = 0.35, out: Path | None = None) -> lis
     if name == "stand":
         terrain = models.terrain("slope8")
         mid = (terrain.ramp_start_x + terrain.ramp_end_x) / 2
-        runs = [("stand-flat", stand("flat", 0.0)), ("stand-ramp", stand("slope8", mid))]
+        runs = [("stand-flat", stand("flat", 0.0, direct=direct)), ("stand-ramp", stand("slope8", mid, direct=direct))]
     else:
-        runs = [(name, (slope_guide if name == "slope-guide" else slope_goal)(speed))]
+        runs = [(name, (slope_guide if name == "slope-guide" else slope_goal)(speed, direct))]
     results = []
     for label, run in runs:
         m = metrics(run, label if name != "stand" else "stand")

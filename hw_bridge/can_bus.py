@@ -1,0 +1,111 @@
+"""One side's connection to one CAN bus of a topology: a canopen Network on a python-can Bus.
+
+Both the master and the stand-in open one `BusLink` per topology bus (python-can's
+virtual interface deep-copies every frame once per other Bus on a channel, so one
+Bus per channel per side). canopen's Network handles NMT, SDO, EMCY and the
+heartbeats; the cyclic PDOs and SYNC skip it: `send_pdo` builds the frame
+directly (an FD frame with bit-rate switch on an FD bus), and cyclic handlers are
+plain Network subscriptions, called on the Network's notifier thread.
+
+`TrafficCounter` watches everything the link receives: frames whose COB-ID no
+handler expects are counted as unknown (and otherwise ignored), and handlers count
+malformed frames (wrong length) themselves.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import can
+import canopen
+
+from hw_bridge.pdo import SYNC_COB_ID
+from hw_bridge.topology import BusSpec
+
+
+@dataclass(frozen=True)
+class TrafficStats:
+    """Counts of frames received on one side's buses: total, with no expected COB-ID, and rejected as malformed."""
+
+    received: int
+    unknown: int
+    malformed: int
+
+
+class TrafficCounter(can.Listener):
+    """Counts received frames; `expected` is the set of COB-IDs some handler of this side consumes."""
+
+    def __init__(self) -> None:
+        self.expected: set[int] = set()
+        self.received = 0
+        self.unknown = 0
+        self.malformed = 0
+        self._lock = threading.Lock()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.received += 1  # one notifier thread per bus writes its own link's counter
+        if msg.arbitration_id not in self.expected or msg.is_remote_frame or msg.is_extended_id:
+            self.unknown += 1
+
+    def count_malformed(self) -> None:
+        with self._lock:
+            self.malformed += 1
+
+    def stats(self) -> TrafficStats:
+        return TrafficStats(self.received, self.unknown, self.malformed)
+
+
+class BusLink:
+    """A canopen Network connected to the bus `spec` describes, with a traffic counter."""
+
+    def __init__(self, spec: BusSpec) -> None:
+        self.spec = spec
+        self.network = canopen.Network()
+        # The notifier thread polls with this timeout; stopping waits for it (canopen's default is 1 s).
+        self.network.NOTIFIER_CYCLE = 0.05
+        self.counter = TrafficCounter()
+        self.counter.expected.add(SYNC_COB_ID)
+        self.network.listeners.append(self.counter)
+        self._fd = spec.fd
+        self.bus: can.BusABC | None = None
+
+    def connect(self) -> None:
+        kwargs: dict = {"interface": self.spec.interface, "channel": self.spec.channel}
+        if self.spec.interface != "virtual":  # a virtual bus has no bit timing
+            kwargs["bitrate"] = self.spec.bitrate
+            if self.spec.fd:
+                kwargs["data_bitrate"] = self.spec.data_bitrate
+        if self.spec.fd:
+            kwargs["fd"] = True
+        self.bus = can.Bus(**kwargs)
+        self.network.bus = self.bus
+        self.network.connect()
+
+    def disconnect(self) -> None:
+        if self.bus is not None:
+            self.network.disconnect()
+            self.bus = None
+
+    def subscribe(self, cob_id: int, callback) -> None:
+        """Call callback(cob_id, data, timestamp) on the notifier thread for every frame with this COB-ID."""
+        self.counter.expected.add(cob_id)
+        self.network.subscribe(cob_id, callback)
+
+    def expect(self, *cob_ids: int) -> None:
+        """COB-IDs that canopen's own services consume (SDO, NMT, EMCY, heartbeat): not unknown."""
+        self.counter.expected.update(cob_ids)
+
+    def send_pdo(self, cob_id: int, data: bytes) -> None:
+        """A PDO frame: CAN FD with bit-rate switch on an FD bus, classical otherwise."""
+        msg = can.Message(
+            arbitration_id=cob_id, data=data, is_extended_id=False, is_fd=self._fd, bitrate_switch=self._fd
+        )
+        with self.network.send_lock:
+            self.bus.send(msg)
+
+    def send_sync(self) -> None:
+        """SYNC without a counter: a classical frame with no data."""
+        msg = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
+        with self.network.send_lock:
+            self.bus.send(msg)

@@ -1,0 +1,438 @@
+"""The CiA 402 master: the control loop's Backend on the CAN buses of a topology.
+
+Bring-up uses the canopen library (RemoteNode per drive and IMU, from the
+project's EDS): NMT pre-operational, SDO configuration (PDO mapping, 0x6060 = 10
+cyclic synchronous torque, 0x6076 rated torque, 0x6072 max torque, 0x1016 the
+master's heartbeat, 0x6007 quick stop on its loss), the master's heartbeat, NMT
+operational. The cycle is hand-encoded (hw_bridge.pdo codecs): per bus, every
+drive's RPDO1 then a SYNC; the stand-in or the real drives answer with their
+TPDOs, which the buses' notifier threads decode; `write` returns when all of a
+cycle's feedback is in, or when `feedback_wait_s` has passed.
+
+Safety, on the master's side (a software stop is not a safety function: a real
+robot needs a hardwired emergency stop that cuts motor power):
+- each drive's power state is driven toward its target one CiA 402 transition
+  per cycle; the target is Operation enabled only if the drive's group is
+  enabled, the controller asks for torque, and no fault or quick stop is latched;
+- a drive without feedback for `feedback_timeout_cycles` cycles, and every EMCY
+  error, latch a fault until `fault_reset`; a faulted drive is disabled, and
+  BusFeedback.fault tells the controller to hold;
+- `quick_stop(group)` latches a quick stop until the group is enabled again.
+"""
+
+from __future__ import annotations
+
+import enum
+import threading
+import time
+from dataclasses import dataclass
+
+import canopen
+import numpy as np
+
+from control_core.backend import Backend, BusFeedback, DriveCommand
+from hw_bridge.bus_load import check_bus_load
+from hw_bridge.can_bus import BusLink, TrafficStats
+from hw_bridge.cia402 import HOLD, State, next_command, state_of
+from hw_bridge.errors import BridgeError, ProtocolError
+from hw_bridge.pdo import (
+    ACCEL_LSB,
+    DRIVE_EDS,
+    DRIVE_RPDO1,
+    DRIVE_TPDO1,
+    DRIVE_TPDO2,
+    GYRO_LSB,
+    IMU_EDS,
+    IMU_TPDO1,
+    IMU_TPDO2,
+    IMU_TPDO3,
+    MASTER_NODE_ID,
+    QUAT_LSB,
+    JointScaling,
+    PdoCodec,
+    PdoMapping,
+    emcy_cob_id,
+    heartbeat_cob_id,
+    rpdo_cob_id,
+    tpdo_cob_id,
+)
+from hw_bridge.topology import Topology
+
+CYCLIC_SYNCHRONOUS_TORQUE = 10
+CIA402_PROFILE = 0x0192  # 0x1000 low word of a drive
+QUICK_STOP_ON_MASTER_LOSS = 3  # 0x6007
+NMT_OPERATIONAL_STATE = 0x05  # the master's heartbeat payload
+LIVENESS_FAULT = -1  # fault code of a drive whose feedback stopped (EMCY codes are >= 0)
+_COB_INVALID = 1 << 31
+UPPER_BODY = slice(3, 12)  # waist, hip, arm in actuated order
+BASE = slice(0, 3)
+
+
+class Group(enum.Enum):
+    """Drive groups the operator switches together."""
+
+    UPPER_BODY = "upper_body"
+    BASE = "base"
+    ALL = "all"
+
+    @property
+    def joints(self) -> slice:
+        return {Group.UPPER_BODY: UPPER_BODY, Group.BASE: BASE, Group.ALL: slice(0, 12)}[self]
+
+
+@dataclass(frozen=True)
+class Emcy:
+    """One EMCY received: joint (or "imu"), code (CiA 301 error code), register, time_s (monotonic)."""
+
+    joint: str
+    code: int
+    register: int
+    time_s: float
+
+
+@dataclass(frozen=True)
+class MasterStats:
+    """cycles: SYNCs sent; incomplete: cycles whose feedback was not all in within feedback_wait_s;
+    latency_s: SYNC to last feedback frame of each complete cycle (last `latency_window` cycles);
+    faults: (12,) latched fault code per drive (0 none, LIVENESS_FAULT, or the EMCY code);
+    traffic: frames received, unknown and malformed over all buses; emcy: every EMCY received."""
+
+    cycles: int
+    incomplete: int
+    latency_s: np.ndarray
+    faults: np.ndarray
+    traffic: TrafficStats
+    emcy: tuple[Emcy, ...]
+
+
+class CanMaster(Backend):
+    """The Backend of the control loop on a topology's buses."""
+
+    def __init__(
+        self, topology: Topology, *, feedback_wait_s: float = 0.05, sdo_timeout_s: float = 0.3, latency_window=10000
+    ) -> None:
+        check_bus_load(topology)  # a topology over 100 % is refused here, over 80 % warned
+        if not 0 < feedback_wait_s <= 1.0:
+            raise BridgeError(f"feedback_wait_s = {feedback_wait_s!r}: expected 0 < wait <= 1 s")
+        self.topology = topology
+        self.feedback_wait_s = feedback_wait_s
+        self.sdo_timeout_s = sdo_timeout_s
+        joints = topology.joints
+        self.names = tuple(j.name for j in joints)
+        self.links = {b.name: BusLink(b) for b in topology.buses}
+        self.scaling = JointScaling(
+            np.array([j.counts_per_rad for j in joints]),
+            np.array([j.rated_torque_nm for j in joints]),
+            np.array([float(j.direction) for j in joints]),
+        )
+        self._rpdo = PdoCodec(DRIVE_RPDO1)
+        self._tpdo1, self._tpdo2 = PdoCodec(DRIVE_TPDO1), PdoCodec(DRIVE_TPDO2)
+        self._imu_codecs = (PdoCodec(IMU_TPDO1), PdoCodec(IMU_TPDO2), PdoCodec(IMU_TPDO3))
+        # Per bus: (send_pdo, [(drive index, RPDO COB-ID)]) for the cycle.
+        self._plan = [
+            (link, [(i, rpdo_cob_id(1, j.node_id)) for i, j in enumerate(joints) if j.bus == name])
+            for name, link in self.links.items()
+        ]
+        n = len(joints)
+        # Decoded feedback, bus units, written by the notifier threads.
+        self._position = np.zeros(n)
+        self._velocity = np.zeros(n)
+        self._torque = np.zeros(n)
+        self._state = [State.NOT_READY_TO_SWITCH_ON] * n
+        self._imu = np.zeros(10)
+        self._imu[0] = 1 / QUAT_LSB
+        self._seen = np.zeros((n, 2), bool)
+        self._imu_seen = np.zeros(3, bool)
+        self._pending = 0
+        self._lock = threading.Lock()
+        self._complete = threading.Event()
+        self._sync_time = 0.0
+        # Safety state.
+        self._allowed = np.zeros(n, bool)  # per group enable: the operator's
+        self._quick_stop = np.zeros(n, bool)
+        self._faults = np.zeros(n, int)
+        self._reset = np.zeros(n, bool)
+        self._missing = np.zeros(n, int)
+        self._imu_missing = 0
+        self._emcy: list[Emcy] = []
+        self.cycles = 0
+        self.incomplete = 0
+        self._latency = np.zeros(latency_window)
+        self._latency_count = 0
+        self._nodes: list[canopen.RemoteNode] = []
+        self._heartbeats: list = []
+        self._feedback: BusFeedback | None = None
+        self._started = False
+
+    # -- life cycle -------------------------------------------------------------------------------
+    def start(self) -> CanMaster:
+        """Connect, bring every node up over NMT and SDO, start the heartbeat, read the first feedback."""
+        topo = self.topology
+        for link in self.links.values():
+            link.connect()
+        try:
+            for i, j in enumerate(topo.joints):
+                self._nodes.append(self._add_node(self.links[j.bus], j.node_id, DRIVE_EDS, j.name, i))
+            imu = self._add_node(self.links[topo.imu.bus], topo.imu.node_id, IMU_EDS, "imu", None)
+            for node in (*self._nodes, imu):
+                node.nmt.state = "PRE-OPERATIONAL"
+            for i, node in enumerate(self._nodes):
+                self._configure_drive(node, i)
+            self._configure_imu(imu)
+            for link in self.links.values():
+                self._heartbeats.append(
+                    link.network.send_periodic(
+                        heartbeat_cob_id(MASTER_NODE_ID), [NMT_OPERATIONAL_STATE], topo.master_heartbeat_ms / 1000
+                    )
+                )
+            for node in (*self._nodes, imu):
+                node.nmt.state = "OPERATIONAL"
+            self._started = True
+            self.write(DriveCommand(torque=np.zeros(len(self.names)), enable=np.zeros(len(self.names), bool)))
+            if self.incomplete:
+                missing = [self.names[i] for i in range(len(self.names)) if not self._seen[i].all()]
+                raise BridgeError(f"no feedback at start from {', '.join(missing) or 'the IMU'}")
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        """Disable every drive (one last cycle), stop the heartbeat, leave Operational, disconnect."""
+        if self._started:
+            self._started = False
+            self._allowed[:] = False
+            for _ in range(3):  # Operation enabled -> Switch on disabled is one command; repeat for lost frames
+                self._cycle(np.zeros(len(self.names)), np.zeros(len(self.names), bool))
+        for task in self._heartbeats:
+            task.stop()
+        self._heartbeats.clear()
+        for link in self.links.values():
+            if link.bus is not None:
+                link.network.nmt.state = "PRE-OPERATIONAL"  # broadcast: no PDOs without a master
+            link.disconnect()
+
+    def __enter__(self) -> CanMaster:
+        return self.start()
+
+    def __exit__(self, *_exc) -> None:
+        self.stop()
+
+    def _add_node(self, link: BusLink, node_id: int, eds, name: str, index: int | None) -> canopen.RemoteNode:
+        node = canopen.RemoteNode(node_id, canopen.import_od(str(eds), node_id))
+        node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout_s
+        link.network.add_node(node)
+        link.expect(0x580 + node_id, heartbeat_cob_id(node_id), emcy_cob_id(node_id))
+        node.emcy.add_callback(lambda entry, name=name, index=index: self._on_emcy(name, index, entry))
+        if index is None:
+            for k, codec in enumerate(self._imu_codecs):
+                link.subscribe(tpdo_cob_id(k + 1, node_id), lambda _c, d, _t, k=k, c=codec: self._on_imu(k, c, d))
+        else:
+            link.subscribe(tpdo_cob_id(1, node_id), lambda _c, d, _t, i=index: self._on_tpdo1(i, d))
+            link.subscribe(tpdo_cob_id(2, node_id), lambda _c, d, _t, i=index: self._on_tpdo2(i, d))
+        return node
+
+    def _configure_drive(self, node: canopen.RemoteNode, i: int) -> None:
+        j = self.topology.joints[i]
+        device = node.sdo[0x1000].raw
+        if device & 0xFFFF != CIA402_PROFILE:
+            raise BridgeError(f"node {j.node_id} ({j.name}): device type 0x{device:08X} is not a CiA 402 drive")
+        _configure_pdo(node, 0x1400, 0x1600, rpdo_cob_id(1, j.node_id), DRIVE_RPDO1)
+        _configure_pdo(node, 0x1800, 0x1A00, tpdo_cob_id(1, j.node_id), DRIVE_TPDO1)
+        _configure_pdo(node, 0x1801, 0x1A01, tpdo_cob_id(2, j.node_id), DRIVE_TPDO2)
+        node.sdo[0x6060].raw = CYCLIC_SYNCHRONOUS_TORQUE
+        if node.sdo[0x6061].raw != CYCLIC_SYNCHRONOUS_TORQUE:
+            raise BridgeError(f"node {j.node_id} ({j.name}): did not enter cyclic synchronous torque mode")
+        node.sdo[0x6076].raw = round(1000 * j.rated_torque_nm)
+        node.sdo[0x6072].raw = round(1000 * j.torque_limit_nm / j.rated_torque_nm)
+        node.sdo[0x6007].raw = QUICK_STOP_ON_MASTER_LOSS
+        node.sdo[0x1016][1].raw = (MASTER_NODE_ID << 16) | self.topology.heartbeat_consumer_ms
+        node.sdo[0x1017].raw = 0  # the drives' liveness is their TPDOs
+
+    def _configure_imu(self, node: canopen.RemoteNode) -> None:
+        for k, mapping in enumerate((IMU_TPDO1, IMU_TPDO2, IMU_TPDO3)):
+            _configure_pdo(node, 0x1800 + k, 0x1A00 + k, tpdo_cob_id(k + 1, node.id), mapping)
+
+    # -- operator: drive groups -------------------------------------------------------------------
+    def enable(self, group: Group) -> None:
+        """Let the group's drives follow the controller's enable flags (and release a quick stop)."""
+        self._allowed[group.joints] = True
+        self._quick_stop[group.joints] = False
+
+    def disable(self, group: Group) -> None:
+        """Switch the group's drives off (brakes and dynamic braking hold the joints)."""
+        self._allowed[group.joints] = False
+
+    def quick_stop(self, group: Group) -> None:
+        """Quick stop the group's drives; latched until `enable(group)`."""
+        self._quick_stop[group.joints] = True
+
+    def fault_reset(self, group: Group) -> None:
+        """Clear the group's latched faults and send a fault reset to drives in Fault."""
+        with self._lock:
+            self._faults[group.joints] = 0
+            self._missing[group.joints] = 0
+            self._reset[group.joints] = True
+            if group is Group.ALL:
+                self._imu_missing = 0
+
+    def stop_heartbeat(self) -> None:
+        """Stop sending the master's heartbeat (the drives' consumers then quick stop): for tests and drills."""
+        for task in self._heartbeats:
+            task.stop()
+        self._heartbeats.clear()
+
+    def stats(self) -> MasterStats:
+        traffic = [link.counter.stats() for link in self.links.values()]
+        count = min(self._latency_count, len(self._latency))
+        return MasterStats(
+            self.cycles,
+            self.incomplete,
+            self._latency[:count].copy(),
+            self._faults.copy(),
+            TrafficStats(*(sum(getattr(t, f) for t in traffic) for f in ("received", "unknown", "malformed"))),
+            tuple(self._emcy),
+        )
+
+    # -- the Backend ------------------------------------------------------------------------------
+    def read(self) -> BusFeedback:
+        if self._feedback is None:
+            raise BridgeError("no feedback yet: start() the master first")
+        return self._feedback
+
+    def write(self, command: DriveCommand) -> None:
+        """One cycle: RPDOs and SYNC on every bus, then wait for the feedback."""
+        if not self._started:
+            raise BridgeError("the master is not started")
+        self._cycle(np.asarray(command.torque, float), np.asarray(command.enable, bool))
+
+    def _cycle(self, torque: np.ndarray, enable: np.ndarray) -> None:
+        faulted = self._faults != 0
+        drive_on = self._allowed & enable & ~faulted & ~self._quick_stop
+        per_mille = self.scaling.per_mille(np.where(drive_on, torque, 0.0)).tolist()
+        with self._lock:
+            reset = self._reset.copy()
+            self._reset[:] = False
+            self._seen[:] = faulted[:, None]  # a faulted drive's feedback is not waited for
+            self._imu_seen[:] = False
+            self._pending = int(np.count_nonzero(~self._seen)) + 3
+            self._complete.clear()
+        words = []
+        for i, state in enumerate(self._state):
+            target = (
+                State.QUICK_STOP_ACTIVE
+                if self._quick_stop[i]
+                else State.OPERATION_ENABLED
+                if drive_on[i]
+                else State.SWITCH_ON_DISABLED
+            )
+            command = next_command(state, target, bool(reset[i])) or HOLD[target]
+            words.append(command.value)
+        pack = self._rpdo.pack
+        self._sync_time = time.perf_counter()
+        for link, drives in self._plan:
+            for i, cob_id in drives:
+                link.send_pdo(cob_id, pack(words[i], per_mille[i]))
+            link.send_sync()
+        complete = self._complete.wait(self.feedback_wait_s)
+        self.cycles += 1
+        if not complete:
+            self.incomplete += 1
+        self._check_liveness()
+        self._feedback = self._make_feedback()
+
+    def _check_liveness(self) -> None:
+        with self._lock:
+            got = self._seen.all(axis=1)
+            self._missing = np.where(got, 0, self._missing + 1)
+            lost = (self._missing >= self.topology.feedback_timeout_cycles) & (self._faults == 0)
+            self._faults[lost] = LIVENESS_FAULT
+            self._imu_missing = 0 if self._imu_seen.all() else self._imu_missing + 1
+
+    def _make_feedback(self) -> BusFeedback:
+        s = self.scaling
+        imu = self._imu
+        quat = imu[0:4] * QUAT_LSB
+        norm = float(np.linalg.norm(quat))
+        imu_lost = self._imu_missing >= self.topology.feedback_timeout_cycles
+        fault = (self._faults != 0) | np.array([st in (State.FAULT, State.FAULT_REACTION_ACTIVE) for st in self._state])
+        return BusFeedback(
+            time_s=self.cycles * self.topology.period_s,
+            position=s.position_si(self._position),
+            velocity=s.velocity_si(self._velocity),
+            torque=s.torque_si(self._torque),
+            enabled=np.array([st is State.OPERATION_ENABLED for st in self._state]),
+            fault=fault | imu_lost,
+            imu_quat=quat / norm if norm > 0 else quat,  # i16 rounding leaves |q| = 1 +- 1e-4
+            imu_gyro=imu[4:7] * GYRO_LSB,
+            imu_accel=imu[7:10] * ACCEL_LSB,
+        )
+
+    # -- notifier threads -------------------------------------------------------------------------
+    def _arrived(self) -> None:
+        with self._lock:
+            self._pending -= 1
+            if self._pending == 0:
+                self._record_latency(time.perf_counter() - self._sync_time)
+                self._complete.set()
+
+    def _record_latency(self, latency: float) -> None:
+        self._latency[self._latency_count % len(self._latency)] = latency
+        self._latency_count += 1
+
+    def _on_tpdo1(self, i: int, data: bytearray) -> None:
+        if len(data) != self._tpdo1.size:
+            self.links[self.topology.joints[i].bus].counter.count_malformed()
+            return
+        self._position[i], self._velocity[i] = self._tpdo1.unpack(data)
+        if not self._seen[i, 0]:
+            self._seen[i, 0] = True
+            self._arrived()
+
+    def _on_tpdo2(self, i: int, data: bytearray) -> None:
+        link = self.links[self.topology.joints[i].bus]
+        if len(data) != self._tpdo2.size:
+            link.counter.count_malformed()
+            return
+        word, torque = self._tpdo2.unpack(data)
+        try:
+            self._state[i] = state_of(word)
+        except ProtocolError:
+            link.counter.count_malformed()
+            return
+        self._torque[i] = torque
+        if not self._seen[i, 1]:
+            self._seen[i, 1] = True
+            self._arrived()
+
+    def _on_imu(self, k: int, codec: PdoCodec, data: bytearray) -> None:
+        if len(data) != codec.size:
+            self.links[self.topology.imu.bus].counter.count_malformed()
+            return
+        start = (0, 4, 7)[k]
+        self._imu[start : start + len(codec.mapping.entries)] = codec.unpack(data)
+        if not self._imu_seen[k]:
+            self._imu_seen[k] = True
+            self._arrived()
+
+    def _on_emcy(self, name: str, index: int | None, entry) -> None:
+        self._emcy.append(Emcy(name, entry.code, entry.register, time.monotonic()))
+        if entry.code & 0xFF00 == 0:
+            return  # "error reset / no error": the drive recovered; the master's latch waits for the operator
+        with self._lock:
+            if index is None:
+                self._faults[:] = np.where(self._faults == 0, entry.code, self._faults)
+            elif self._faults[index] == 0:
+                self._faults[index] = entry.code
+
+
+def _configure_pdo(node: canopen.RemoteNode, comm: int, mapping_index: int, cob_id: int, mapping: PdoMapping) -> None:
+    """CiA 301 remapping: invalidate, clear, map, count, synchronous every SYNC, validate."""
+    sdo = node.sdo
+    sdo[comm][1].raw = cob_id | _COB_INVALID
+    sdo[mapping_index][0].raw = 0
+    for k, value in enumerate(mapping.mapping_values(), start=1):
+        sdo[mapping_index][k].raw = value
+    sdo[mapping_index][0].raw = len(mapping.entries)
+    sdo[comm][2].raw = 1
+    sdo[comm][1].raw = cob_id

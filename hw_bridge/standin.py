@@ -1,0 +1,164 @@
+"""The stand-in: Dreamer's 12 drives and its IMU as CANopen nodes on the topology's buses, played by MuJoCo.
+
+It answers on the bus exactly as the real amplifiers would (hw_bridge/PROTOCOL.md),
+so any CANopen master can be tested against it. The SYNC is the clock: once the
+SYNC of a cycle has arrived on every bus (each bus delivers its frames in order,
+so every RPDO of the cycle is in), the drives apply their latched RPDOs, the
+physics advances one control period, and every node sends its TPDOs. A watchdog
+thread runs the drives' heartbeat consumers between SYNCs too, so a master that
+falls silent is noticed even when it stops clocking.
+
+In-process: `with StandIn(topology, world): ...` opens its own python-can buses.
+As its own process: `workstation simulate --topology vcan`.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from hw_bridge.can_bus import BusLink
+from hw_bridge.drive_node import SimulatedDrive
+from hw_bridge.imu_node import SimulatedImu
+from hw_bridge.pdo import MASTER_NODE_ID, SYNC_COB_ID, JointScaling, heartbeat_cob_id
+from hw_bridge.sim_world import ImuNoise, SimWorld
+from hw_bridge.topology import Topology
+
+STOPPED_SPEED = 0.05  # rad/s: a quick-stopping joint slower than this has stopped
+WATCHDOG_S = 0.005  # s between heartbeat checks when no SYNC comes
+
+
+@dataclass(frozen=True)
+class StandInStats:
+    """cycles: physics periods stepped; frames received, unknown (no node expects the COB-ID) and
+    malformed (wrong length) over all buses; sync_overruns: a second SYNC on a bus before the others'."""
+
+    cycles: int
+    received: int
+    unknown: int
+    malformed: int
+    sync_overruns: int
+
+
+def world_for(topology: Topology, scene: str, seed: int = 0) -> SimWorld:
+    """A simulated world for `scene` at the topology's rate, with its IMU noise."""
+    imu = topology.imu
+    return SimWorld(scene, topology.period_s, ImuNoise(imu.noise_quat, imu.noise_gyro, imu.noise_accel), seed)
+
+
+class StandIn:
+    """The drives and the IMU of `topology`, on their buses, moving the joints of `world`."""
+
+    def __init__(self, topology: Topology, world: SimWorld) -> None:
+        if abs(world.period_s - topology.period_s) > 1e-12:
+            raise ValueError(f"world period {world.period_s} s: expected the topology's {topology.period_s} s")
+        self.topology = topology
+        self.world = world
+        self.links = {b.name: BusLink(b) for b in topology.buses}
+        self.scaling = JointScaling(
+            np.array([j.counts_per_rad for j in topology.joints]),
+            np.array([j.rated_torque_nm for j in topology.joints]),
+            np.array([float(j.direction) for j in topology.joints]),
+        )
+        self.drives: tuple[SimulatedDrive, ...] = ()
+        self.imu: SimulatedImu | None = None
+        self._lock = threading.Lock()
+        self._synced: set[str] = set()
+        self._sync_overruns = 0
+        self.cycles = 0
+        self._stop = threading.Event()
+        self._watchdog: threading.Thread | None = None
+
+    # -- life cycle -------------------------------------------------------------------------------
+    def start(self) -> StandIn:
+        """Open the buses, power the nodes on (boot-up messages), start the heartbeat watchdog."""
+        for link in self.links.values():
+            link.connect()
+        self.drives = tuple(SimulatedDrive(j, self.links[j.bus]) for j in self.topology.joints)
+        self.imu = SimulatedImu(self.topology.imu.node_id, self.links[self.topology.imu.bus])
+        for name, link in self.links.items():
+            link.subscribe(SYNC_COB_ID, lambda _c, _d, _t, bus=name: self._on_sync(bus))
+            link.subscribe(heartbeat_cob_id(MASTER_NODE_ID), lambda _c, _d, _t, bus=name: self._on_heartbeat(bus))
+        for node in (*self.drives, self.imu):
+            node.power_on()
+        self._stop.clear()
+        self._watchdog = threading.Thread(target=self._watch, name="standin-watchdog", daemon=True)
+        self._watchdog.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._watchdog is not None:
+            self._watchdog.join()
+            self._watchdog = None
+        for link in self.links.values():
+            link.disconnect()
+
+    def __enter__(self) -> StandIn:
+        return self.start()
+
+    def __exit__(self, *_exc) -> None:
+        self.stop()
+
+    def drive(self, joint: str) -> SimulatedDrive:
+        return self.drives[self.topology.joint_index(joint)]
+
+    def stats(self) -> StandInStats:
+        traffic = [link.counter.stats() for link in self.links.values()]
+        return StandInStats(
+            self.cycles,
+            sum(t.received for t in traffic),
+            sum(t.unknown for t in traffic),
+            sum(t.malformed for t in traffic),
+            self._sync_overruns,
+        )
+
+    # -- the cycle --------------------------------------------------------------------------------
+    def _on_sync(self, bus: str) -> None:
+        with self._lock:
+            if bus in self._synced:
+                self._sync_overruns += 1
+                return
+            self._synced.add(bus)
+            if len(self._synced) == len(self.links):
+                self._synced.clear()
+                self._cycle()
+
+    def _cycle(self) -> None:
+        now = time.monotonic()
+        for d in self.drives:
+            d.check_master(now)
+            d.on_sync()
+        enabled = np.array([d.torque_enabled for d in self.drives])
+        torque = self.scaling.torque_si([d.target_per_mille() for d in self.drives])
+        self.world.set_enabled(enabled)
+        self.world.step(torque)
+        fb = self.world.feedback()
+        s = self.scaling
+        rows = zip(
+            s.counts(fb.position).tolist(),
+            s.counts_per_s(fb.velocity).tolist(),
+            s.per_mille(fb.torque).tolist(),
+            (np.abs(fb.velocity) < STOPPED_SPEED).tolist(),
+            strict=True,
+        )
+        for d, (position, velocity, torque_pm, stopped) in zip(self.drives, rows, strict=True):
+            d.publish(position, velocity, torque_pm, stopped)
+        self.imu.publish(fb.imu_quat, fb.imu_gyro, fb.imu_accel)
+        self.cycles += 1
+
+    def _on_heartbeat(self, bus: str) -> None:
+        now = time.monotonic()
+        for d in self.drives:
+            if d.spec.bus == bus:
+                d.heard_master(now)
+
+    def _watch(self) -> None:
+        while not self._stop.wait(WATCHDOG_S):
+            with self._lock:
+                now = time.monotonic()
+                for d in self.drives:
+                    d.check_master(now)

@@ -1,0 +1,56 @@
+"""How the workstation reaches the robot: through the CAN bridge (the product path) or directly.
+
+Bridge: the MuJoCo stand-in drives on the topology's buses and the CiA 402
+master in this process (the `sim` topology: python-can virtual buses). The
+operator's "arm the drives" is the master's enable of every group; what then
+runs is up to the controller's enable flags. Direct: the bridge-less backend,
+kept for comparison.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from control_core.backend import Backend
+from hw_bridge.direct import DirectBackend
+from hw_bridge.master import CanMaster, Group
+from hw_bridge.recording import BusRecorder
+from hw_bridge.sim_world import SimWorld
+from hw_bridge.standin import StandIn
+from hw_bridge.topology import load_topology
+
+
+@dataclass(frozen=True)
+class RobotLink:
+    """The backend and a label of the path it takes, e.g. "bridge (sim topology)"; master None when direct."""
+
+    backend: Backend
+    path: str
+    master: CanMaster | None = None
+    standin: StandIn | None = None
+
+
+@contextmanager
+def open_link(
+    world: SimWorld, direct: bool = False, topology: str = "sim", record: Path | None = None
+) -> Iterator[RobotLink]:
+    """Reach `world` through the bridge on `topology` (a preset or a TOML file), or directly.
+
+    record: a log file for the bus traffic (bring-up included), candump format for `.log`.
+    """
+    if direct:
+        if record is not None:
+            raise ValueError(f"--record {record}: there is no bus to record on the direct path")
+        yield RobotLink(DirectBackend(world), "direct")
+        return
+    topo = load_topology(topology)
+    with ExitStack() as stack:
+        if record is not None:
+            stack.enter_context(BusRecorder(topo, record))
+        standin = stack.enter_context(StandIn(topo, world))
+        master = stack.enter_context(CanMaster(topo))
+        master.enable(Group.ALL)
+        yield RobotLink(master, f"bridge ({topo.name} topology)", master, standin)
