@@ -14,6 +14,7 @@ malformed frames (wrong length) themselves.
 
 from __future__ import annotations
 
+import socket
 import threading
 from dataclasses import dataclass
 
@@ -109,3 +110,20 @@ class BusLink:
         msg = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
         with self.network.send_lock:
             self.bus.send(msg)
+
+
+def socketcan_unavailable(channel: str) -> str | None:
+    """Why the SocketCAN interface `channel` cannot be opened on this machine, or None if it can."""
+    if not hasattr(socket, "AF_CAN"):
+        return "this Python has no AF_CAN"
+    try:
+        sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as exc:
+        return f"the kernel has no CAN sockets (AF_CAN: {exc.strerror})"
+    try:
+        sock.bind((channel,))
+    except OSError as exc:
+        return f"no SocketCAN interface {channel!r} ({exc.strerror}); e.g. `ip link add dev {channel} type vcan`"
+    finally:
+        sock.close()
+    return None

@@ -29,9 +29,11 @@ def _drive(args: argparse.Namespace) -> int:
 
 
 def _scenario(args: argparse.Namespace) -> int:
+    from workstation.robot_link import LinkOptions
     from workstation.scenarios import run_scenario
 
-    results = run_scenario(args.name, speed=args.speed, out=args.out, direct=args.direct)
+    link = LinkOptions(direct=args.direct, topology=args.topology, record=args.record)
+    results = run_scenario(args.name, speed=args.speed, out=args.out, link=link)
     for m in results:
         print(f"{m['scenario']}: wrote {m['output_dir']}")
         for key, value in m.items():
@@ -54,6 +56,34 @@ def _bus_load(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate(args: argparse.Namespace) -> int:
+    import contextlib
+    import time
+
+    from hw_bridge.recording import BusRecorder
+    from hw_bridge.standin import StandIn, world_for
+    from hw_bridge.topology import load_topology
+
+    topology = load_topology(args.topology)
+    world = world_for(topology, args.scene)
+    with contextlib.ExitStack() as stack:
+        if args.record is not None:
+            stack.enter_context(BusRecorder(topology, args.record))
+        standin = stack.enter_context(StandIn(topology, world))
+        for bus in topology.buses:
+            nodes = [f"{j.name}={j.node_id}" for j in topology.joints_on(bus.name)]
+            if topology.imu.bus == bus.name:
+                nodes.append(f"imu={topology.imu.node_id}")
+            print(f"{bus.name:<10} {bus.interface}:{bus.channel}  {' '.join(nodes)}")
+        print(f"stand-in up on scene {args.scene}: one physics period per SYNC; Ctrl-C stops", flush=True)
+        end = None if args.seconds is None else time.monotonic() + args.seconds
+        with contextlib.suppress(KeyboardInterrupt):
+            while end is None or time.monotonic() < end:
+                time.sleep(0.05)
+        print(f"stopped: {standin.stats()}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="workstation", description="Dreamer teleoperation workstation")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -71,7 +101,17 @@ def build_parser() -> argparse.ArgumentParser:
     scenario.add_argument(
         "--direct", action="store_true", help="reach the simulated robot without the CAN bridge (for comparison)"
     )
+    scenario.add_argument("--topology", default="sim", help="bus topology: a preset (sim, vcan, real) or a TOML file")
+    scenario.add_argument("--record", type=Path, help="write the bus traffic to FILE (candump format for .log)")
     scenario.set_defaults(run=_scenario)
+    simulate = sub.add_parser(
+        "simulate", help="run the MuJoCo stand-in drives on a topology's buses until stopped (Ctrl-C)"
+    )
+    simulate.add_argument("--topology", default="vcan", help="a preset (sim, vcan, real) or a TOML file")
+    simulate.add_argument("--scene", choices=models.SCENE_NAMES, default="slope8")
+    simulate.add_argument("--record", type=Path, help="write the bus traffic to FILE (candump format for .log)")
+    simulate.add_argument("--seconds", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
+    simulate.set_defaults(run=_simulate)
     bus_load = sub.add_parser("bus-load", help="print each CAN bus's worst-case load for a topology")
     bus_load.add_argument("topology", nargs="?", default="sim", help="a preset (sim, vcan, real) or a TOML file")
     bus_load.set_defaults(run=_bus_load)

@@ -33,23 +33,33 @@ class RobotLink:
     standin: StandIn | None = None
 
 
-@contextmanager
-def open_link(
-    world: SimWorld, direct: bool = False, topology: str = "sim", record: Path | None = None
-) -> Iterator[RobotLink]:
-    """Reach `world` through the bridge on `topology` (a preset or a TOML file), or directly.
+@dataclass(frozen=True)
+class LinkOptions:
+    """direct: skip the bridge; topology: a preset or a TOML file; record: a log file for the bus
+    traffic, bring-up included (candump format for `.log`)."""
 
-    record: a log file for the bus traffic (bring-up included), candump format for `.log`.
-    """
-    if direct:
-        if record is not None:
-            raise ValueError(f"--record {record}: there is no bus to record on the direct path")
+    direct: bool = False
+    topology: str = "sim"
+    record: Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.direct and self.record is not None:
+            raise ValueError(f"--record {self.record}: the direct path has no bus to record")
+
+
+BRIDGE = LinkOptions()  # the product path: the sim topology, no recording
+
+
+@contextmanager
+def open_link(world: SimWorld, options: LinkOptions = BRIDGE) -> Iterator[RobotLink]:
+    """Reach `world` through the bridge (the stand-in and the master, in this process), or directly."""
+    if options.direct:
         yield RobotLink(DirectBackend(world), "direct")
         return
-    topo = load_topology(topology)
+    topo = load_topology(options.topology)
     with ExitStack() as stack:
-        if record is not None:
-            stack.enter_context(BusRecorder(topo, record))
+        if options.record is not None:
+            stack.enter_context(BusRecorder(topo, options.record))
         standin = stack.enter_context(StandIn(topo, world))
         master = stack.enter_context(CanMaster(topo))
         master.enable(Group.ALL)

@@ -9,6 +9,7 @@ controller sees nothing but bus feedback.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -29,7 +30,7 @@ from hw_bridge.sim_world import SimWorld
 from models.controller_model import build_controller_model
 from models.state_conversion import StateMap
 from workstation.operator import Grip, GuidePath
-from workstation.robot_link import open_link
+from workstation.robot_link import BRIDGE, LinkOptions, open_link
 
 PERIOD_S = 1e-3
 UPPER_ON_S, BASE_ON_S, LEAD_S = 2.0, 3.0, 5.0
@@ -70,13 +71,13 @@ class Recorder:
 class ScenarioRun:
     """One scripted run on one scene."""
 
-    def __init__(self, scene: str, start_x: float = 0.0, direct: bool = False) -> None:
+    def __init__(self, scene: str, start_x: float = 0.0, link: LinkOptions = BRIDGE) -> None:
         self.world = SimWorld(scene, PERIOD_S)
         if start_x:
             self.world.place_base(start_x)
         self.terrain = models.terrain(scene)
         self._exit = ExitStack()
-        self.link = self._exit.enter_context(open_link(self.world, direct))
+        self.link = self._exit.enter_context(open_link(self.world, link))
         self.backend = self.link.backend
         self.cm = build_controller_model()
         self.intents = IntentBox()
@@ -220,23 +221,23 @@ def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> None:
     run.phase("end")
 
 
-def slope_guide(speed: float, direct: bool = False) -> ScenarioRun:
-    with ScenarioRun("slope8", direct=direct) as run:
+def slope_guide(speed: float, link: LinkOptions = BRIDGE) -> ScenarioRun:
+    with ScenarioRun("slope8", link=link) as run:
         _power_up(run)
         _lead(run, speed, HandMode.GUIDE)
     return run
 
 
-def slope_goal(speed: float, direct: bool = False) -> ScenarioRun:
-    with ScenarioRun("slope8", direct=direct) as run:
+def slope_goal(speed: float, link: LinkOptions = BRIDGE) -> ScenarioRun:
+    with ScenarioRun("slope8", link=link) as run:
         run.intents.update(hand_mode=HandMode.GOAL)
         _power_up(run)
         _lead(run, speed, HandMode.GOAL)
     return run
 
 
-def stand(scene: str, start_x: float, seconds: float = 20.0, direct: bool = False) -> ScenarioRun:
-    with ScenarioRun(scene, start_x, direct=direct) as run:
+def stand(scene: str, start_x: float, seconds: float = 20.0, link: LinkOptions = BRIDGE) -> ScenarioRun:
+    with ScenarioRun(scene, start_x, link) as run:
         run.intents.update(upper_body_enabled=True, base_enabled=True)
         run.phase("settle")  # enabling on the ramp leans the torso forward: the base shifts ~2 cm
         run.wait(STAND_SETTLE_S)
@@ -353,9 +354,16 @@ def _report(run: ScenarioRun, m: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, direct: bool = False) -> list[dict]:
-    """Run a scenario through the CAN bridge (or, direct, without it); returns its metrics (two sets for
-    `stand`) and writes outputs under out."""
+def _labelled(link: LinkOptions, label: str) -> LinkOptions:
+    """Two runs, two recordings: the run's label goes into the log's name."""
+    if link.record is None:
+        return link
+    return dataclasses.replace(link, record=link.record.with_name(f"{link.record.stem}-{label}{link.record.suffix}"))
+
+
+def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, link: LinkOptions = BRIDGE) -> list[dict]:
+    """Run a scenario through the CAN bridge (or, link.direct, without it); returns its metrics (two sets
+    for `stand`) and writes outputs under out."""
     if name not in SCENARIOS:
         raise ScenarioError(f"scenario {name!r}: expected one of {', '.join(SCENARIOS)}")
     if not (0.05 <= speed <= 1.0):
@@ -363,9 +371,12 @@ def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, direct
     if name == "stand":
         terrain = models.terrain("slope8")
         mid = (terrain.ramp_start_x + terrain.ramp_end_x) / 2
-        runs = [("stand-flat", stand("flat", 0.0, direct=direct)), ("stand-ramp", stand("slope8", mid, direct=direct))]
+        runs = [
+            (label, stand(scene, x, link=_labelled(link, label)))
+            for label, scene, x in (("stand-flat", "flat", 0.0), ("stand-ramp", "slope8", mid))
+        ]
     else:
-        runs = [(name, (slope_guide if name == "slope-guide" else slope_goal)(speed, direct))]
+        runs = [(name, (slope_guide if name == "slope-guide" else slope_goal)(speed, link))]
     results = []
     for label, run in runs:
         m = metrics(run, label if name != "stand" else "stand")
