@@ -3,7 +3,8 @@
 Prints median and p99 of estimate + whole-body control on recorded bus
 feedback (the robot standing and then led by the hand on the flat), of
 Pinocchio's computeAllTerms on the same model (the floor any step pays), and,
-with --scenario, the realtime factor of an unpaced slope-guide run.
+with --scenario, the realtime factor of an unpaced slope-guide run without the
+CAN bridge (benchmarks/bridge_cycle.py measures the bridge).
 """
 
 from __future__ import annotations
@@ -77,9 +78,10 @@ def main() -> None:
     print(f"pinocchio computeAllTerms (floor):    {percentiles(floor)}")
     print(f"ratio step / floor (medians):         {np.median(step) / np.median(floor):.1f}")
     if args.scenario:
+        from workstation.robot_link import LinkOptions
         from workstation.scenarios import run_scenario
 
-        m = run_scenario("slope-guide")[0]
+        m = run_scenario("slope-guide", link=LinkOptions(direct=True))[0]
         print(f"slope-guide unpaced realtime factor:  {m['realtime_factor']:.2f}")
 
 

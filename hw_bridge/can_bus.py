@@ -7,6 +7,11 @@ heartbeats; the cyclic PDOs and SYNC skip it: `send_pdo` builds the frame
 directly (an FD frame with bit-rate switch on an FD bus), and cyclic handlers are
 plain Network subscriptions, called on the Network's notifier thread.
 
+A side that wants the cycle's frames on its own thread (the master: no thread
+hand-offs in the 1 kHz path) calls `take_over()` once its notifier is no longer
+needed, then `receive()`: every frame still goes through canopen's dispatch, so
+EMCY, SDO and heartbeat handling go on, now on the caller's thread.
+
 `TrafficCounter` watches everything the link receives: frames whose COB-ID no
 handler expects are counted as unknown (and otherwise ignored), and handlers count
 malformed frames (wrong length) themselves.
@@ -87,6 +92,19 @@ class BusLink:
         if self.bus is not None:
             self.network.disconnect()
             self.bus = None
+
+    def take_over(self) -> None:
+        """Stop the notifier thread: from now on frames are received only by `receive`."""
+        self.network.notifier.stop()
+
+    def receive(self, timeout_s: float) -> bool:
+        """Receive and dispatch one frame (waiting up to timeout_s); False if none came."""
+        msg = self.bus.recv(timeout_s)
+        if msg is None:
+            return False
+        for listener in self.network.listeners:
+            listener.on_message_received(msg)
+        return True
 
     def subscribe(self, cob_id: int, callback) -> None:
         """Call callback(cob_id, data, timestamp) on the notifier thread for every frame with this COB-ID."""

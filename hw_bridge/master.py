@@ -6,8 +6,10 @@ cyclic synchronous torque, 0x6076 rated torque, 0x6072 max torque, 0x1016 the
 master's heartbeat, 0x6007 quick stop on its loss), the master's heartbeat, NMT
 operational. The cycle is hand-encoded (hw_bridge.pdo codecs): per bus, every
 drive's RPDO1 then a SYNC; the stand-in or the real drives answer with their
-TPDOs, which the buses' notifier threads decode; `write` returns when all of a
-cycle's feedback is in, or when `feedback_wait_s` has passed.
+TPDOs. After bring-up the master receives on its own thread (no notifier
+threads, so no thread hand-off in the 1 kHz path; EMCY and SDO frames are
+dispatched there too), and `write` returns when all of a cycle's feedback is
+in, or when `feedback_wait_s` has passed.
 
 Safety, on the master's side (a software stop is not a safety function: a real
 robot needs a hardwired emergency stop that cuts motor power):
@@ -143,10 +145,11 @@ class CanMaster(Backend):
         self._imu[0] = 1 / QUAT_LSB
         self._seen = np.zeros((n, 2), bool)
         self._imu_seen = np.zeros(3, bool)
-        self._pending = 0
-        self._lock = threading.Lock()
-        self._complete = threading.Event()
-        self._sync_time = 0.0
+        bus_names = list(self.links)
+        self._bus_of = [bus_names.index(j.bus) for j in joints]
+        self._imu_bus = bus_names.index(topology.imu.bus)
+        self._pending = [0] * len(bus_names)  # frames still expected this cycle, per bus
+        self._lock = threading.Lock()  # the operator's requests (other threads) against the cycle
         # Safety state.
         self._allowed = np.zeros(n, bool)  # per group enable: the operator's
         self._quick_stop = np.zeros(n, bool)
@@ -187,6 +190,8 @@ class CanMaster(Backend):
                 )
             for node in (*self._nodes, imu):
                 node.nmt.state = "OPERATIONAL"
+            for link in self.links.values():
+                link.take_over()
             self._started = True
             self.write(DriveCommand(torque=np.zeros(len(self.names)), enable=np.zeros(len(self.names), bool)))
             if self.incomplete:
@@ -313,10 +318,13 @@ class CanMaster(Backend):
         with self._lock:
             reset = self._reset.copy()
             self._reset[:] = False
-            self._seen[:] = faulted[:, None]  # a faulted drive's feedback is not waited for
-            self._imu_seen[:] = False
-            self._pending = int(np.count_nonzero(~self._seen)) + 3
-            self._complete.clear()
+        self._seen[:] = faulted[:, None]  # a faulted drive's feedback is not waited for
+        self._imu_seen[:] = False
+        pending = [0] * len(self._pending)
+        for i, bus in enumerate(self._bus_of):
+            pending[bus] += 0 if faulted[i] else 2
+        pending[self._imu_bus] += 3
+        self._pending = pending
         words = []
         for i, state in enumerate(self._state):
             target = (
@@ -329,20 +337,30 @@ class CanMaster(Backend):
             command = next_command(state, target, bool(reset[i])) or HOLD[target]
             words.append(command.value)
         pack = self._rpdo.pack
-        self._sync_time = time.perf_counter()
+        sync_time = time.perf_counter()
         for link, drives in self._plan:
             for i, cob_id in drives:
                 link.send_pdo(cob_id, pack(words[i], per_mille[i]))
             link.send_sync()
-        complete = self._complete.wait(self.feedback_wait_s)
+        deadline = sync_time + self.feedback_wait_s
+        for bus, (link, _) in enumerate(self._plan):
+            while pending[bus] > 0:
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0 or not link.receive(remaining):
+                    break
         self.cycles += 1
-        if not complete:
+        if any(pending):
             self.incomplete += 1
+        else:
+            self._record_latency(time.perf_counter() - sync_time)
+        for link, _ in self._plan:  # whatever else came in: EMCY, SDO responses, heartbeats
+            while link.receive(0.0):
+                pass
         self._check_liveness()
         self._feedback = self._make_feedback()
 
     def _check_liveness(self) -> None:
-        with self._lock:
+        with self._lock:  # against fault_reset
             got = self._seen.all(axis=1)
             self._missing = np.where(got, 0, self._missing + 1)
             lost = (self._missing >= self.topology.feedback_timeout_cycles) & (self._faults == 0)
@@ -369,13 +387,6 @@ class CanMaster(Backend):
         )
 
     # -- notifier threads -------------------------------------------------------------------------
-    def _arrived(self) -> None:
-        with self._lock:
-            self._pending -= 1
-            if self._pending == 0:
-                self._record_latency(time.perf_counter() - self._sync_time)
-                self._complete.set()
-
     def _record_latency(self, latency: float) -> None:
         self._latency[self._latency_count % len(self._latency)] = latency
         self._latency_count += 1
@@ -387,7 +398,7 @@ class CanMaster(Backend):
         self._position[i], self._velocity[i] = self._tpdo1.unpack(data)
         if not self._seen[i, 0]:
             self._seen[i, 0] = True
-            self._arrived()
+            self._pending[self._bus_of[i]] -= 1
 
     def _on_tpdo2(self, i: int, data: bytearray) -> None:
         link = self.links[self.topology.joints[i].bus]
@@ -403,7 +414,7 @@ class CanMaster(Backend):
         self._torque[i] = torque
         if not self._seen[i, 1]:
             self._seen[i, 1] = True
-            self._arrived()
+            self._pending[self._bus_of[i]] -= 1
 
     def _on_imu(self, k: int, codec: PdoCodec, data: bytearray) -> None:
         if len(data) != codec.size:
@@ -413,7 +424,7 @@ class CanMaster(Backend):
         self._imu[start : start + len(codec.mapping.entries)] = codec.unpack(data)
         if not self._imu_seen[k]:
             self._imu_seen[k] = True
-            self._arrived()
+            self._pending[self._imu_bus] -= 1
 
     def _on_emcy(self, name: str, index: int | None, entry) -> None:
         self._emcy.append(Emcy(name, entry.code, entry.register, time.monotonic()))

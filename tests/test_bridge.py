@@ -32,7 +32,7 @@ def bridge():
     """Stand-in and master on a private copy of the sim topology, every group armed."""
     topo = private_topology()
     world = world_for(topo, "flat")
-    with StandIn(topo, world) as standin, CanMaster(topo, feedback_wait_s=0.02) as master:
+    with StandIn(topo, world) as standin, CanMaster(topo, feedback_wait_s=0.2) as master:
         master.enable(Group.ALL)
         yield topo, world, standin, master
 
@@ -174,8 +174,9 @@ def test_malformed_oversized_and_unknown_frames_are_counted_and_ignored_on_both_
         ]
         for msg in frames:
             bus.send(msg)
-        assert wait_until(lambda: master.stats().traffic.unknown >= 2 and standin.stats().unknown >= 4)
-        fb = cycle(master, 5)
+        assert wait_until(lambda: standin.stats().unknown >= 4)
+        fb = cycle(master, 5)  # the master reads its buses in its cycle
+        assert master.stats().traffic.unknown >= 2
     finally:
         bus.shutdown()
     assert fb.enabled.all() and not fb.fault.any(), "both sides carry on"

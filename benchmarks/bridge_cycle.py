@@ -1,0 +1,80 @@
+"""The CAN bridge in the closed loop: `python benchmarks/bridge_cycle.py [--seconds S] [--scenario]`.
+
+Master and stand-in on the `sim` topology (python-can virtual buses, in this
+process) with the control step in the loop, the robot standing enabled on the
+flat. Prints, paced at the topology's 1 kHz: CPU use, SYNC-to-last-feedback
+latency (p50, p99), incomplete cycles and missed deadlines; unpaced: the highest
+closed-loop rate reached and where a cycle's time goes; with --scenario, the
+unpaced realtime factor of slope-guide through the bridge.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from control_core.core import ControlCore
+from control_core.intent import IntentBox
+from control_core.loop import ControlLoop
+from hw_bridge.master import CanMaster, Group
+from hw_bridge.standin import StandIn, world_for
+from hw_bridge.topology import load_topology
+from models.controller_model import build_controller_model
+
+
+def run(seconds: float, paced: bool, cm) -> None:
+    topo = load_topology("sim")
+    world = world_for(topo, "flat")
+    with StandIn(topo, world) as standin, CanMaster(topo) as master:
+        master.enable(Group.ALL)
+        box = IntentBox()
+        box.update(upper_body_enabled=True, base_enabled=True)
+        core = ControlCore(cm, topo.period_s, box, world.data.qpos[0:3].copy())
+        loop = ControlLoop(master, core, topo.period_s, paced=False)
+        loop.run(500)  # enable ramp and settling, not measured
+        before = master.stats()
+        loop = ControlLoop(master, core, topo.period_s, paced=paced)
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        ticks = round(seconds / topo.period_s)
+        stats = loop.run(ticks)
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+        after = master.stats()
+        latency = after.latency_s[-ticks:] * 1e6
+        cycles = after.cycles - before.cycles
+        incomplete = after.incomplete - before.incomplete
+        label = "paced at 1 kHz" if paced else "unpaced"
+        print(f"{label}: {ticks} ticks in {wall:.2f} s")
+        print(f"  CPU use (all threads):               {100 * cpu / wall:.0f} % of one core")
+        p50, p99 = np.percentile(latency, [50, 99])
+        print(f"  SYNC to last feedback:               p50 {p50:.0f} us   p99 {p99:.0f} us")
+        print(
+            f"  complete cycles:                     {100 * (1 - incomplete / cycles):.2f} % ({incomplete} incomplete)"
+        )
+        if paced:
+            print(f"  missed deadlines:                    {stats.missed} ({100 * stats.miss_ratio:.1f} %)")
+        else:
+            print(f"  highest closed-loop rate:            {ticks / wall:.0f} Hz")
+        for name, p in stats.phases.items():
+            print(f"  {name:<8} median {1e6 * p.median_s:7.0f} us   p99 {1e6 * p.p99_s:7.0f} us")
+        print(f"  stand-in: {standin.stats()}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per measurement")
+    parser.add_argument("--scenario", action="store_true", help="also run slope-guide unpaced through the bridge")
+    args = parser.parse_args()
+    cm = build_controller_model()
+    run(args.seconds, True, cm)
+    run(args.seconds, False, cm)
+    if args.scenario:
+        from workstation.scenarios import run_scenario
+
+        m = run_scenario("slope-guide")[0]
+        print(f"slope-guide through the bridge, unpaced realtime factor: {m['realtime_factor']:.2f} ({m['path']})")
+
+
+if __name__ == "__main__":
+    main()
