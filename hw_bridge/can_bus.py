@@ -74,6 +74,8 @@ class BusLink:
         self.counter.expected.add(SYNC_COB_ID)
         self.network.listeners.append(self.counter)
         self._fd = spec.fd
+        self._messages: dict[int, can.Message] = {}
+        self._sync = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
         self.bus: can.BusABC | None = None
 
     def connect(self) -> None:
@@ -107,7 +109,7 @@ class BusLink:
         return True
 
     def subscribe(self, cob_id: int, callback) -> None:
-        """Call callback(cob_id, data, timestamp) on the notifier thread for every frame with this COB-ID."""
+        """Call callback(cob_id, data, timestamp) on the receiving thread for every frame with this COB-ID."""
         self.counter.expected.add(cob_id)
         self.network.subscribe(cob_id, callback)
 
@@ -116,18 +118,23 @@ class BusLink:
         self.counter.expected.update(cob_ids)
 
     def send_pdo(self, cob_id: int, data: bytes) -> None:
-        """A PDO frame: CAN FD with bit-rate switch on an FD bus, classical otherwise."""
-        msg = can.Message(
-            arbitration_id=cob_id, data=data, is_extended_id=False, is_fd=self._fd, bitrate_switch=self._fd
-        )
+        """A PDO frame: CAN FD with bit-rate switch on an FD bus, classical otherwise.
+
+        One Message per COB-ID, reused: every interface copies or serialises a frame in send().
+        """
+        msg = self._messages.get(cob_id)
+        if msg is None:
+            msg = self._messages[cob_id] = can.Message(
+                arbitration_id=cob_id, is_extended_id=False, is_fd=self._fd, bitrate_switch=self._fd
+            )
+        msg.data, msg.dlc = data, len(data)
         with self.network.send_lock:
             self.bus.send(msg)
 
     def send_sync(self) -> None:
         """SYNC without a counter: a classical frame with no data."""
-        msg = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
         with self.network.send_lock:
-            self.bus.send(msg)
+            self.bus.send(self._sync)
 
 
 def socketcan_unavailable(channel: str) -> str | None:

@@ -4,6 +4,7 @@ mappings and COB-IDs of hw_bridge/PROTOCOL.md, and the bus-unit <-> SI conversio
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -192,8 +193,11 @@ I32_MIN, I32_MAX = -(1 << 31), (1 << 31) - 1
 
 def _to_int(x: npt.ArrayLike, lo: int, hi: int) -> npt.NDArray[np.int64]:
     # Clip before the cast (a float beyond int64 has no defined cast) and send nan as 0, the one value
-    # that commands nothing: the 1 kHz path must not raise.
-    return np.clip(np.rint(np.nan_to_num(x, nan=0.0)), lo, hi).astype(np.int64)
+    # that commands nothing: the 1 kHz path must not raise. (np.clip and np.nan_to_num cost ~10x more.)
+    a = np.rint(np.asarray(x, dtype=np.float64))
+    if not math.isfinite(a.sum()):  # the sum is finite only if every term is
+        a = np.where(np.isnan(a), 0.0, a)
+    return np.minimum(np.maximum(a, lo), hi).astype(np.int64)
 
 
 def _positive(name: str, a: npt.NDArray[np.float64]) -> None:

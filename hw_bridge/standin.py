@@ -4,9 +4,13 @@ It answers on the bus exactly as the real amplifiers would (hw_bridge/PROTOCOL.m
 so any CANopen master can be tested against it. The SYNC is the clock: once the
 SYNC of a cycle has arrived on every bus (each bus delivers its frames in order,
 so every RPDO of the cycle is in), the drives apply their latched RPDOs, the
-physics advances one control period, and every node sends its TPDOs. A watchdog
-thread runs the drives' heartbeat consumers between SYNCs too, so a master that
-falls silent is noticed even when it stops clocking.
+physics advances one control period, and every node sends its TPDOs.
+
+One thread serves every bus (canopen's notifier threads are stopped): it reads
+each bus up to that bus's SYNC and then leaves it alone until the cycle is
+stepped, so frames of the next cycle wait in the bus's queue; while a SYNC is
+outstanding it polls, so SDO and NMT keep being served and the drives' heartbeat
+consumers keep running even when no master clocks.
 
 In-process: `with StandIn(topology, world): ...` opens its own python-can buses.
 As its own process: `workstation simulate --topology vcan`.
@@ -28,19 +32,18 @@ from hw_bridge.sim_world import ImuNoise, SimWorld
 from hw_bridge.topology import Topology
 
 STOPPED_SPEED = 0.05  # rad/s: a quick-stopping joint slower than this has stopped
-WATCHDOG_S = 0.005  # s between heartbeat checks when no SYNC comes
+POLL_S = 0.0005  # s: how long the server waits on one bus for its SYNC before looking at the others
 
 
 @dataclass(frozen=True)
 class StandInStats:
     """cycles: physics periods stepped; frames received, unknown (no node expects the COB-ID) and
-    malformed (wrong length) over all buses; sync_overruns: a second SYNC on a bus before the others'."""
+    malformed (wrong length) over all buses."""
 
     cycles: int
     received: int
     unknown: int
     malformed: int
-    sync_overruns: int
 
 
 def world_for(topology: Topology, scene: str, seed: int = 0) -> SimWorld:
@@ -65,35 +68,34 @@ class StandIn:
         )
         self.drives: tuple[SimulatedDrive, ...] = ()
         self.imu: SimulatedImu | None = None
-        self._lock = threading.Lock()
         self._synced: set[str] = set()
-        self._sync_overruns = 0
         self.cycles = 0
         self._stop = threading.Event()
-        self._watchdog: threading.Thread | None = None
+        self._server: threading.Thread | None = None
 
     # -- life cycle -------------------------------------------------------------------------------
     def start(self) -> StandIn:
-        """Open the buses, power the nodes on (boot-up messages), start the heartbeat watchdog."""
+        """Open the buses, power the nodes on (boot-up messages), start serving."""
         for link in self.links.values():
             link.connect()
+            link.take_over()
         self.drives = tuple(SimulatedDrive(j, self.links[j.bus]) for j in self.topology.joints)
         self.imu = SimulatedImu(self.topology.imu.node_id, self.links[self.topology.imu.bus])
         for name, link in self.links.items():
-            link.subscribe(SYNC_COB_ID, lambda _c, _d, _t, bus=name: self._on_sync(bus))
+            link.subscribe(SYNC_COB_ID, lambda _c, _d, _t, bus=name: self._synced.add(bus))
             link.subscribe(heartbeat_cob_id(MASTER_NODE_ID), lambda _c, _d, _t, bus=name: self._on_heartbeat(bus))
         for node in (*self.drives, self.imu):
             node.power_on()
         self._stop.clear()
-        self._watchdog = threading.Thread(target=self._watch, name="standin-watchdog", daemon=True)
-        self._watchdog.start()
+        self._server = threading.Thread(target=self._serve, name="standin", daemon=True)
+        self._server.start()
         return self
 
     def stop(self) -> None:
         self._stop.set()
-        if self._watchdog is not None:
-            self._watchdog.join()
-            self._watchdog = None
+        if self._server is not None:
+            self._server.join()
+            self._server = None
         for link in self.links.values():
             link.disconnect()
 
@@ -113,24 +115,33 @@ class StandIn:
             sum(t.received for t in traffic),
             sum(t.unknown for t in traffic),
             sum(t.malformed for t in traffic),
-            self._sync_overruns,
         )
 
     # -- the cycle --------------------------------------------------------------------------------
-    def _on_sync(self, bus: str) -> None:
-        with self._lock:
-            if bus in self._synced:
-                self._sync_overruns += 1
-                return
-            self._synced.add(bus)
-            if len(self._synced) == len(self.links):
+    def _serve(self) -> None:
+        links = list(self.links.items())
+        while not self._stop.is_set():
+            waiting = None
+            for name, link in links:
+                while name not in self._synced and link.receive(0.0):
+                    pass
+                if waiting is None and name not in self._synced:
+                    waiting = link
+            if waiting is None:  # the cycle's SYNC is in on every bus
                 self._synced.clear()
                 self._cycle()
+            else:
+                self._check_heartbeats()
+                waiting.receive(POLL_S)
 
-    def _cycle(self) -> None:
+    def _check_heartbeats(self) -> None:
         now = time.monotonic()
         for d in self.drives:
             d.check_master(now)
+
+    def _cycle(self) -> None:
+        self._check_heartbeats()
+        for d in self.drives:
             d.on_sync()
         enabled = np.array([d.torque_enabled for d in self.drives])
         torque = self.scaling.torque_si([d.target_per_mille() for d in self.drives])
@@ -155,10 +166,3 @@ class StandIn:
         for d in self.drives:
             if d.spec.bus == bus:
                 d.heard_master(now)
-
-    def _watch(self) -> None:
-        while not self._stop.wait(WATCHDOG_S):
-            with self._lock:
-                now = time.monotonic()
-                for d in self.drives:
-                    d.check_master(now)

@@ -91,6 +91,7 @@ class ScenarioRun:
         self.grip_force = np.zeros(3)
         self.grip_point = np.full(3, np.nan)
         self._wall_start = time.perf_counter()
+        self.start_monotonic = time.monotonic()  # the clock of the bridge's EMCY records
 
     def close(self) -> None:
         """Shut the robot link down (the bridge's buses and threads)."""
@@ -296,6 +297,11 @@ def metrics(run: ScenarioRun, name: str) -> dict:
         "control_step_median_us": 1e6 * (stats.phases["estimate"].median_s + stats.phases["control"].median_s),
     }
     m["tipped"] = m["max_tilt_deg"] > TIP_DEG
+    if run.link.master is not None:
+        bus = run.link.master.stats()
+        m["bridge_incomplete_cycles"] = bus.incomplete
+        m["bridge_emcy"] = [f"{e.joint} 0x{e.code:04X} at {e.time_s - run.start_monotonic:.3f} s" for e in bus.emcy]
+        m["bridge_faults"] = {j: int(c) for j, c in zip(run.link.master.names, bus.faults, strict=True) if c}
     if name == "slope-goal":
         ends = [p.end_s for p in phases if p.name in ("lead up", "pause", "lead down", "settle")]
         err = np.linalg.norm(a["hand"] - a["grip"], axis=1)
