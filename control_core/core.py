@@ -40,7 +40,14 @@ ENABLE_RAMP_S = 0.3
 # How fast task goals follow their targets (and glide in after enabling).
 GOAL_SPEED = 0.5  # m/s, hand
 COM_GOAL_SPEED = 0.1  # m/s
-POSTURE_GOAL_SPEED = 0.5  # rad/s (norm over the 9 joints)
+POSTURE_GOAL_SPEED = 1.0  # rad/s (norm over the 9 joints)
+# After enabling, the arm is shaped first: the hand task joins once the posture is within
+# POSTURE_SHAPED (rad, norm) of its nominal, or after SHAPE_MAX_S. A limp arm hangs nearly
+# straight, and a hand task engaged from there reaches with the shoulder and waist instead
+# of bending the elbow: seen standing, the arm stayed straight against its elbow limit with
+# the posture 1.6 rad from nominal, the lowest level unable to bend it out.
+POSTURE_SHAPED = 0.15
+SHAPE_MAX_S = 3.0
 # Parking: a base that stood still (below PARK_SPEED for PARK_AFTER_S) is held
 # where it is by a weak spring, so a small model error cannot creep it away (on
 # the ramp, gravity along the slope); moving again or a hand led away releases it.
@@ -96,6 +103,7 @@ class ControlCore:
         self.posture = PostureTask(NOMINAL_POSTURE, intent.posture_gains, self.dyn)
         self.base = BaseTask(np.zeros(3), Gains(0.0, intent.base_damping))
         self._hand_mode = intent.hand_mode
+        self._shaping_s: float | None = 0.0  # time spent shaping the arm; None once the hand task is on
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
         )
@@ -113,6 +121,11 @@ class ControlCore:
         self._last_estimate = EstimatedState(cm.neutral(), np.zeros(cm.model.nv))
 
     @property
+    def arm_shaped(self) -> bool:
+        """The enable sequence has shaped the arm and the hand task is on."""
+        return self._shaping_s is None
+
+    @property
     def parked(self) -> bool:
         """The base stood still and is held where it stopped."""
         return self._parked
@@ -126,6 +139,8 @@ class ControlCore:
         return self.guide if self._hand_mode is HandMode.GUIDE else self.world_hand
 
     def _tasks(self) -> list:
+        if self._shaping_s is not None:
+            return [self.com, self.posture, self.base]  # the arm is being shaped: no hand task yet
         return [self.com, self._hand_task(), self.posture, self.base]
 
     # -- intent to task settings ----------------------------------------------
@@ -142,6 +157,9 @@ class ControlCore:
             self._start_crossfade()
             self._held_world_goal = self.world_hand.evaluate(self.dyn).x
             hand.set_goal(hand.evaluate(self.dyn).x)  # bumpless
+        if not active and self._shaping_s is None:  # the next enable shapes the arm again
+            self._shaping_s = 0.0
+            self.controller.tasks = self._tasks()
         if not ramped:
             # While the law is off or ramping in, every goal sits on the current
             # coordinate, so enabling starts from zero error and glides to the targets.
@@ -150,6 +168,9 @@ class ControlCore:
             self._held_world_goal = self.world_hand.evaluate(self.dyn).x
             self._glide_gains(intent)
             return
+        if self._shaping_s is not None:
+            self._shape_arm(hand)
+        smoothing = 1.0 - math.exp(-self.dt / GAIN_TAU_S)
         hand_target = intent.hand_goal
         if hand_target is None:
             hand_target = self.nominal_guide_offset if self._hand_mode is HandMode.GUIDE else self._held_world_goal
@@ -161,8 +182,25 @@ class ControlCore:
             step = target - task.goal
             dist = math.sqrt(step @ step)
             limit = speed * self.dt
-            task.set_goal(target if dist <= limit else task.goal + step * (limit / dist))
+            goal = target if dist <= limit else task.goal + step * (limit / dist)
+            if task is hand:  # the operator's moving goal: its rate is fed forward
+                task.move_goal(goal, self.dt, smoothing)
+            else:  # COM and posture only glide to fixed targets after enabling
+                task.set_goal(goal)
         self._glide_gains(intent)
+
+    def _shape_arm(self, hand: HandGuideTask | HandWorldTask) -> None:
+        """While the posture glides to its nominal, the hand goal follows the hand; then the hand task joins."""
+        self._shaping_s += self.dt
+        current = hand.evaluate(self.dyn).x
+        self._held_world_goal = self.world_hand.evaluate(self.dyn).x
+        error = self.posture.evaluate(self.dyn).x - NOMINAL_POSTURE
+        glided = np.array_equal(self.posture.goal, NOMINAL_POSTURE)
+        if (glided and math.sqrt(error @ error) < POSTURE_SHAPED) or self._shaping_s >= SHAPE_MAX_S:
+            self._shaping_s = None
+            self.controller.tasks = self._tasks()
+            self._start_crossfade()
+        hand.set_goal(current)  # bumpless when it joins
 
     def _glide_gains(self, intent: Intent) -> None:
         alpha = 1.0 - math.exp(-self.dt / GAIN_TAU_S)

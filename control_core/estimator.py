@@ -5,6 +5,15 @@
 - actuated joints: the drives' encoders and velocities; thorax = hip (the wire);
 - the rest of qdot (base twist, thorax rate): qdot = UNbar_c qdot_act, which
   is the velocity consistent with every constraint (eq. 15);
+- base yaw rate: the IMU gyro (its z, the base normal). qdot = UNbar_c qdot_act
+  takes the yaw rate from the wheels, assuming none slips; a wheel that
+  unloads spins freely, and its spin then reads as a yaw rate of the whole
+  base (seen on the ramp's foot: -1.7 rad/s estimated while the base turned at
+  +0.1 rad/s), which the heading terms of the COM task and the base damping
+  answer with wheel torques that spin that wheel further. The gyro does not
+  depend on the contacts. (Roll and pitch rates stay zero, as the contact
+  model has them: fed back, the gyro's pitch rate drove the hip against the
+  base's rocking on its contacts until it tipped, filtered or not.)
 - base position: odometry, the integral of that base velocity.
 The estimator fills the shared RobotDynamics and ConstrainedDynamics for the
 tick (both phases), so the controller reuses everything it computed.
@@ -50,6 +59,7 @@ class StateEstimator:
         self.dyn.set_configuration(q)
         self.cons.update_configuration()
         v = self.cons.velocity_from_actuated(fb.velocity)
+        v[5] = fb.imu_gyro[2]  # yaw rate about the base normal (the IMU is aligned with the base)
         self.dyn.set_velocity(v)
         self.cons.update_velocity()
         # v[0:3] is the base's linear velocity in its own frame.

@@ -62,6 +62,8 @@ class Task(ABC):
 
     def __init__(self, goal: np.ndarray, gains: Gains) -> None:
         self.goal = self._checked_goal(goal)
+        self.goal_velocity = np.zeros(self.dim)  # fed forward to the damping (dim,), per s
+        self._goal_rate = np.zeros(self.dim)  # the first smoothing stage of it
         self.gains = gains
 
     def _checked_goal(self, goal: np.ndarray) -> np.ndarray:
@@ -71,16 +73,29 @@ class Task(ABC):
         return goal
 
     def set_goal(self, goal: np.ndarray) -> None:
+        """A goal at rest."""
         self.goal = self._checked_goal(goal)
+        self.goal_velocity = np.zeros(self.dim)
+        self._goal_rate = np.zeros(self.dim)
+
+    def move_goal(self, goal: np.ndarray, dt: float, smoothing: float = 1.0) -> None:
+        """The goal's next value, dt (s) after the last: its rate is fed forward, so a goal moving at
+        speed v is tracked without the PD's lag of kv v / kp. smoothing (0, 1]: the fed-forward rate
+        follows the goal's through two first-order stages of this weight per call, so that it starts
+        with zero slope (a goal that starts moving at once would otherwise step the torque)."""
+        new = self._checked_goal(goal)
+        self._goal_rate += smoothing * ((new - self.goal) / dt - self._goal_rate)
+        self.goal_velocity = self.goal_velocity + smoothing * (self._goal_rate - self.goal_velocity)
+        self.goal = new
 
     @abstractmethod
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         """x, J and Jdot qdot at the dynamics' (q, v)."""
 
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
-        """Desired acceleration (dim,): a_ref = -kp clip(x - goal) - kv xdot."""
+        """Desired acceleration (dim,): a_ref = -kp clip(x - goal) - kv (xdot - goal_velocity)."""
         error = np.clip(state.x - self.goal, -self.max_error, self.max_error)
-        return -self.gains.kp * error - self.gains.kv * xdot
+        return -self.gains.kp * error - self.gains.kv * (xdot - self.goal_velocity)
 
 
 class ComTask(Task):

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import can
 import canopen
 
+from hw_bridge.errors import BridgeError
 from hw_bridge.pdo import SYNC_COB_ID
 from hw_bridge.topology import BusSpec
 
@@ -86,7 +87,13 @@ class BusLink:
                 kwargs["data_bitrate"] = self.spec.data_bitrate
         if self.spec.fd:
             kwargs["fd"] = True
-        self.bus = can.Bus(**kwargs)
+        try:
+            self.bus = can.Bus(**kwargs)
+        except (OSError, can.CanError) as exc:
+            reason = socketcan_unavailable(self.spec.channel) if self.spec.interface == "socketcan" else None
+            raise BridgeError(
+                f"bus {self.spec.name}: cannot open {self.spec.interface}:{self.spec.channel}: {reason or exc}"
+            ) from exc
         self.network.bus = self.bus
         self.network.connect()
 

@@ -26,12 +26,14 @@ import numpy as np
 
 from hw_bridge.can_bus import BusLink
 from hw_bridge.drive_node import SimulatedDrive
+from hw_bridge.errors import BridgeError
 from hw_bridge.imu_node import SimulatedImu
 from hw_bridge.pdo import MASTER_NODE_ID, SYNC_COB_ID, JointScaling, heartbeat_cob_id
 from hw_bridge.sim_world import ImuNoise, SimWorld
 from hw_bridge.topology import Topology
 
 STOPPED_SPEED = 0.05  # rad/s: a quick-stopping joint slower than this has stopped
+SIMULATED_INTERFACES = ("virtual",)  # besides SocketCAN's vcan* channels
 POLL_S = 0.0005  # s: how long the server waits on one bus for its SYNC before looking at the others
 
 
@@ -56,8 +58,15 @@ class StandIn:
     """The drives and the IMU of `topology`, on their buses, moving the joints of `world`."""
 
     def __init__(self, topology: Topology, world: SimWorld) -> None:
+        for bus in topology.buses:
+            if bus.interface not in SIMULATED_INTERFACES and not bus.channel.startswith("vcan"):
+                # On a real bus the stand-in would answer in place of the amplifiers.
+                raise BridgeError(
+                    f"bus {bus.name} is {bus.interface}:{bus.channel}: the stand-in runs only on virtual "
+                    "or vcan buses, never beside real drives"
+                )
         if abs(world.period_s - topology.period_s) > 1e-12:
-            raise ValueError(f"world period {world.period_s} s: expected the topology's {topology.period_s} s")
+            raise BridgeError(f"world period {world.period_s} s: expected the topology's {topology.period_s} s")
         self.topology = topology
         self.world = world
         self.links = {b.name: BusLink(b) for b in topology.buses}

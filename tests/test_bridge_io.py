@@ -77,6 +77,17 @@ def test_a_bad_topology_file_is_refused_by_name(tmp_path):
     assert done.returncode == 2 and "joints.hip.node_id" in done.stderr
 
 
+def test_the_stand_in_refuses_a_real_bus():
+    done = subprocess.run(
+        [sys.executable, "-m", "workstation.cli", "simulate", "--topology", "real", "--seconds", "0.1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 2 and "never beside real drives" in done.stderr
+
+
 VCAN = load_topology("vcan")
 VCAN_MISSING = next(filter(None, (socketcan_unavailable(b.channel) for b in VCAN.buses)), None)
 

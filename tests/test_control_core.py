@@ -21,13 +21,17 @@ DT = 1e-3
 
 @pytest.fixture
 def standing(controller_model):
-    """The robot on the flat, both groups enabled and settled for 0.6 s."""
+    """The robot on the flat, both groups enabled, the arm shaped and the hand task on for 0.3 s."""
     world = SimWorld("flat", DT)
     backend = DirectBackend(world)
     box = IntentBox()
     box.update(upper_body_enabled=True, base_enabled=True)
     core = ControlCore(controller_model, DT, box, world.data.qpos[0:3].copy())
-    reports = [step(core, backend) for _ in range(600)]
+    reports = []
+    while not core.arm_shaped:
+        reports.append(step(core, backend))
+        assert len(reports) < 4000, "the arm is shaped within SHAPE_MAX_S"
+    reports += [step(core, backend) for _ in range(300)]
     return world, backend, box, core, reports
 
 
@@ -61,6 +65,15 @@ def test_estimator_matches_ground_truth_while_driving_up_the_ramp(controller_mod
     assert np.linalg.norm(est.q[0:3] - q_true[0:3]) < 0.03 * travelled, "odometry drift above 3 %"
     rms = np.sqrt(np.mean(np.square(v_errors), axis=0))
     assert np.all(rms[0:3] < 0.02) and np.all(rms[6:] < 0.05), rms
+
+
+def test_enabling_shapes_the_arm_before_the_hand_task_joins(standing):
+    """A limp arm hangs straight: the posture reaches its nominal first, then the hand task is added."""
+    *_, reports = standing
+    shaping = [r for r in reports if np.isnan(r.hand_error).all()]
+    assert 300 < len(shaping) < 3000, "the hand task stays off while the arm is shaped"
+    assert np.linalg.norm(reports[len(shaping)].posture_error) < 0.2
+    assert np.linalg.norm(reports[-1].posture_error) < 0.1, "and the posture stays nominal with the hand task on"
 
 
 def test_standing_holds_the_com_over_the_wheels(standing):

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 import models
+from hw_bridge.errors import BridgeError
 from models.drive_check import drive_over
 from models.summary import format_summary, model_summary
 
@@ -125,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--speed {args.speed}: expected 0 < speed <= 1 m/s")
     try:
         return args.run(args)
-    except (models.ModelError, ValueError) as exc:
+    except (models.ModelError, BridgeError, ValueError) as exc:
         print(f"workstation: {exc}", file=sys.stderr)
         return 2
 

@@ -19,7 +19,7 @@ from hw_bridge.direct import DirectBackend
 from hw_bridge.master import CanMaster, Group
 from hw_bridge.recording import BusRecorder
 from hw_bridge.sim_world import SimWorld
-from hw_bridge.standin import StandIn
+from hw_bridge.standin import StandIn, world_for
 from hw_bridge.topology import load_topology
 
 
@@ -48,6 +48,17 @@ class LinkOptions:
 
 
 BRIDGE = LinkOptions()  # the product path: the sim topology, no recording
+
+
+def world_for_link(scene: str, period_s: float, options: LinkOptions = BRIDGE) -> SimWorld:
+    """The simulated world for `scene`; on the bridge, at the topology's rate (which must be period_s)
+    and with the IMU noise it configures."""
+    if options.direct:
+        return SimWorld(scene, period_s)
+    topo = load_topology(options.topology)
+    if abs(topo.period_s - period_s) > 1e-12:
+        raise ValueError(f"topology {topo.name}: control rate {topo.control_rate_hz} Hz, expected {1 / period_s:g} Hz")
+    return world_for(topo, scene)
 
 
 @contextmanager

@@ -26,11 +26,10 @@ from control_core.dynamics import RobotDynamics
 from control_core.intent import HandMode, IntentBox
 from control_core.loop import ControlLoop
 from control_core.tasks import ComTask, Gains
-from hw_bridge.sim_world import SimWorld
 from models.controller_model import build_controller_model
 from models.state_conversion import StateMap
 from workstation.operator import Grip, GuidePath
-from workstation.robot_link import BRIDGE, LinkOptions, open_link
+from workstation.robot_link import BRIDGE, LinkOptions, open_link, world_for_link
 
 PERIOD_S = 1e-3
 UPPER_ON_S, BASE_ON_S, LEAD_S = 2.0, 3.0, 5.0
@@ -72,7 +71,7 @@ class ScenarioRun:
     """One scripted run on one scene."""
 
     def __init__(self, scene: str, start_x: float = 0.0, link: LinkOptions = BRIDGE) -> None:
-        self.world = SimWorld(scene, PERIOD_S)
+        self.world = world_for_link(scene, PERIOD_S, link)
         if start_x:
             self.world.place_base(start_x)
         self.terrain = models.terrain(scene)
