@@ -59,14 +59,13 @@ def test_presets_fit_under_80_percent(name, recwarn):
     loads = check_bus_load(load_topology(name))
     print(format_bus_loads(loads))
     assert not [w for w in recwarn if issubclass(w.category, BusLoadWarning)]
-    assert {b.bus: round(100 * b.load, 1) for b in loads} == {
-        "base": 68.1,
-        "torso": 67.3,
-        "upper_arm": 52.0,
-        "wrist": 36.6,
-    }
+    # The real preset's master heartbeat (65 bits) comes every 20 ms, the simulated ones' every 50 ms.
+    expected = {"base": 68.1, "torso": 67.3, "upper_arm": 52.0, "wrist": 36.6}
+    if name != "real":
+        expected = {"base": 68.0, "torso": 67.2, "upper_arm": 51.8, "wrist": 36.4}
+    assert {b.bus: round(100 * b.load, 1) for b in loads} == expected
     base = loads[0]
-    # SYNC + 3 drives x 3 PDOs + IMU x 3 PDOs; the heartbeat (65 bits every 20 ms) amortised.
+    # SYNC + 3 drives x 3 PDOs + IMU x 3 PDOs; the heartbeat amortised.
     assert base.frames_per_cycle == 13
     assert len(base.frames) == 14
     assert load_checked_topology(name) == load_topology(name)
@@ -84,7 +83,7 @@ def classical_bus(tmp_path, joints: tuple[str, ...], bitrate: int = 1_000_000, i
 
 
 def heartbeat_us(bitrate: int = 1_000_000) -> float:
-    return 65e6 / bitrate / 20  # a 65-bit frame every 20 ms, per 1 ms cycle
+    return 65e6 / bitrate / 50  # a 65-bit frame every 50 ms (sim.toml), per 1 ms cycle
 
 
 def test_twelve_drives_on_one_classical_bus_are_refused(tmp_path):
@@ -105,7 +104,7 @@ def test_three_drives_overload_a_classical_bus_and_two_fit(tmp_path):
     three = classical_bus(tmp_path, ("arm_j2", "arm_j3", "arm_j4"))
     one = next(b for b in bus_loads(three) if b.bus == "one")
     assert one.cycle_s == pytest.approx(1e-6 * (3 * (95 + 135 + 95) + 55 + heartbeat_us()))  # 1030 us + heartbeat
-    with pytest.raises(BusLoadError, match=r"buses\.one\.load = '103\.3 %'"):
+    with pytest.raises(BusLoadError, match=r"buses\.one\.load = '103\.1 %'"):
         check_bus_load(three)
     two = classical_bus(tmp_path, ("arm_j5", "arm_j6"))
     with warnings.catch_warnings():
@@ -118,7 +117,7 @@ def test_a_tight_bus_warns(tmp_path):
     # Two classical drives at 800 kbit/s: 705 bits + the heartbeat, 885 us of the 1000 us period.
     t = classical_bus(tmp_path, ("arm_j5", "arm_j6"), bitrate=800_000)
     assert bus_loads(t)[-1].cycle_s == pytest.approx(1e-6 * (705 / 0.8 + heartbeat_us(800_000)))
-    with pytest.warns(BusLoadWarning, match=r"bus one: worst-case load 88\.5 % is above 80 %") as caught:
+    with pytest.warns(BusLoadWarning, match=r"bus one: worst-case load 88\.3 % is above 80 %") as caught:
         check_bus_load(t)
     assert len(caught) == 1
     with warnings.catch_warnings():
@@ -129,7 +128,7 @@ def test_a_tight_bus_warns(tmp_path):
 def test_cli_prints_every_bus(capsys):
     assert main(["bus-load"]) == 0
     out = capsys.readouterr().out
-    for name in ("base", "torso", "upper_arm", "wrist", "virtual:dreamer_base", "FD 1M/5M", "68.1"):
+    for name in ("base", "torso", "upper_arm", "wrist", "virtual:dreamer_base", "FD 1M/5M", "68.0"):
         assert name in out
     assert main(["bus-load", "real"]) == 0
     assert "socketcan:can3" in capsys.readouterr().out
@@ -139,7 +138,7 @@ def test_cli_refuses_an_overloaded_or_bad_file(tmp_path, capsys):
     classical_bus(tmp_path, ("arm_j2", "arm_j3", "arm_j4"))
     assert main(["bus-load", str(tmp_path / "topology.toml")]) == 2
     captured = capsys.readouterr()
-    assert "103.3 %" in captured.err and "buses.one.load" in captured.err
+    assert "103.1 %" in captured.err and "buses.one.load" in captured.err
     assert "one" in captured.out  # the table still shows which bus
     assert main(["bus-load", str(tmp_path / "missing.toml")]) == 2
     assert "missing.toml" in capsys.readouterr().err
@@ -148,4 +147,4 @@ def test_cli_refuses_an_overloaded_or_bad_file(tmp_path, capsys):
 def test_cli_warns_on_a_tight_bus(tmp_path, capsys):
     classical_bus(tmp_path, ("arm_j5", "arm_j6"), bitrate=800_000)
     assert main(["bus-load", str(tmp_path / "topology.toml")]) == 0
-    assert "warning: bus one: worst-case load 88.5 %" in capsys.readouterr().err
+    assert "warning: bus one: worst-case load 88.3 %" in capsys.readouterr().err

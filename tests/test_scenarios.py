@@ -21,11 +21,13 @@ WHEEL_OFF_BOUND_S = 0.4
 
 @pytest.fixture(scope="module")
 def transition_run():
-    """Enabled 0.74 m before the ramp's foot, led by the hand at 0.35 m/s until the front wheels are on it."""
+    """Enabled 0.74 m before the ramp's foot (the arm shaped, then 0.5 s), led by the hand at 0.35 m/s until the
+    front wheels are on it."""
     with ScenarioRun("slope8", start_x=0.5) as run:
         run.intents.update(upper_body_enabled=True, base_enabled=True)
         run.phase("settle")
-        run.wait(0.8)
+        run.run_until(lambda: run.core.arm_shaped)
+        run.wait(0.5)
         path, operate = operator(run, 0.35, HandMode.GUIDE)
         path.direction = 1
         run.phase("lead up")

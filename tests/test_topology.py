@@ -51,7 +51,8 @@ def test_the_dumper_round_trips_a_preset(tmp_path):
 def test_presets_load_with_the_real_layout(name):
     t = load_topology(name)
     assert t.name == name and t.control_rate_hz == 1000 and t.period_s == pytest.approx(1e-3)
-    assert (t.master_heartbeat_ms, t.heartbeat_consumer_ms, t.feedback_timeout_cycles) == (20, 60, 3)
+    heartbeat = (20, 60) if name == "real" else (50, 500)  # simulated drives get slack (sim.toml)
+    assert (t.master_heartbeat_ms, t.heartbeat_consumer_ms, t.feedback_timeout_cycles) == (*heartbeat, 3)
     assert tuple(j.name for j in t.joints) == ACTUATED_JOINTS
     on = {b.name: tuple(j.name for j in t.joints_on(b.name)) for b in t.buses}
     assert on == {
@@ -82,9 +83,10 @@ def test_presets_differ_only_in_interface_and_channel():
 
     def shape(t):
         buses = tuple((b.name, b.bitrate, b.fd, b.data_bitrate) for b in t.buses)
-        return buses, t.joints, t.imu, t.control_rate_hz, t.master_heartbeat_ms, t.heartbeat_consumer_ms
+        return buses, t.joints, t.imu, t.control_rate_hz, t.feedback_timeout_cycles
 
     assert shape(sim) == shape(vcan) == shape(real)
+    assert sim.heartbeat_consumer_ms == vcan.heartbeat_consumer_ms > real.heartbeat_consumer_ms
 
 
 def test_model_torque_limits_follow_the_parameters():

@@ -47,6 +47,7 @@ class LinkOptions:
             raise ValueError(f"--record {self.record}: the direct path has no bus to record")
 
 
+HEADLESS_FEEDBACK_WAIT_S = 0.5
 BRIDGE = LinkOptions()  # the product path: the sim topology, no recording
 
 
@@ -72,6 +73,7 @@ def open_link(world: SimWorld, options: LinkOptions = BRIDGE) -> Iterator[RobotL
         if options.record is not None:
             stack.enter_context(BusRecorder(topo, options.record))
         standin = stack.enter_context(StandIn(topo, world))
-        master = stack.enter_context(CanMaster(topo))
+        # Headless runs are not real time: a cycle starved by the machine must not read as a lost drive.
+        master = stack.enter_context(CanMaster(topo, feedback_wait_s=HEADLESS_FEEDBACK_WAIT_S))
         master.enable(Group.ALL)
         yield RobotLink(master, f"bridge ({topo.name} topology)", master, standin)
