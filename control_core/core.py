@@ -46,7 +46,10 @@ POSTURE_GOAL_SPEED = 1.0  # rad/s (norm over the 9 joints)
 # straight, and a hand task engaged from there reaches with the shoulder and waist instead
 # of bending the elbow: seen standing, the arm stayed straight against its elbow limit with
 # the posture 1.6 rad from nominal, the lowest level unable to bend it out.
+# On a slope the COM task leans the torso, so "shaped" is also a posture that has come to rest
+# (below POSTURE_AT_REST, rad/s) once its goal is the nominal.
 POSTURE_SHAPED = 0.15
+POSTURE_AT_REST = 0.05
 SHAPE_MAX_S = 3.0
 # Parking: a base that stood still (below PARK_SPEED for PARK_AFTER_S) is held
 # where it is by a weak spring, so a small model error cannot creep it away (on
@@ -104,6 +107,7 @@ class ControlCore:
         self.base = BaseTask(np.zeros(3), Gains(0.0, intent.base_damping))
         self._hand_mode = intent.hand_mode
         self._shaping_s: float | None = 0.0  # time spent shaping the arm; None once the hand task is on
+        self._guide_rest = self.nominal_guide_offset  # the guide goal with no operator goal
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
         )
@@ -173,7 +177,7 @@ class ControlCore:
         smoothing = 1.0 - math.exp(-self.dt / GAIN_TAU_S)
         hand_target = intent.hand_goal
         if hand_target is None:
-            hand_target = self.nominal_guide_offset if self._hand_mode is HandMode.GUIDE else self._held_world_goal
+            hand_target = self._guide_rest if self._hand_mode is HandMode.GUIDE else self._held_world_goal
         for task, target, speed in (
             (self.com, np.zeros(2), COM_GOAL_SPEED),
             (hand, hand_target, GOAL_SPEED),
@@ -194,12 +198,18 @@ class ControlCore:
         self._shaping_s += self.dt
         current = hand.evaluate(self.dyn).x
         self._held_world_goal = self.world_hand.evaluate(self.dyn).x
-        error = self.posture.evaluate(self.dyn).x - NOMINAL_POSTURE
-        glided = np.array_equal(self.posture.goal, NOMINAL_POSTURE)
-        if (glided and math.sqrt(error @ error) < POSTURE_SHAPED) or self._shaping_s >= SHAPE_MAX_S:
+        posture = self.posture.evaluate(self.dyn)
+        error, rate = posture.x - NOMINAL_POSTURE, posture.jacobian @ self.dyn.v
+        shaped = np.array_equal(self.posture.goal, NOMINAL_POSTURE) and (
+            math.sqrt(error @ error) < POSTURE_SHAPED or math.sqrt(rate @ rate) < POSTURE_AT_REST
+        )
+        if shaped or self._shaping_s >= SHAPE_MAX_S:
             self._shaping_s = None
             self.controller.tasks = self._tasks()
             self._start_crossfade()
+            # With no goal from the operator, the hand rests where the shaped arm holds it (on a
+            # slope the leaning torso puts it elsewhere than the home offset).
+            self._guide_rest = self.guide.evaluate(self.dyn).x
         hand.set_goal(current)  # bumpless when it joins
 
     def _glide_gains(self, intent: Intent) -> None:
