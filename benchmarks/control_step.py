@@ -23,11 +23,15 @@ from models.controller_model import build_controller_model
 
 
 def record_feedback(cm, ticks: int):
+    """Bus feedback of `ticks` ticks with the whole law on (after the arm is shaped), pushed by the hand halfway."""
     world = SimWorld("flat")
     backend = DirectBackend(world)
     box = IntentBox()
     box.update(upper_body_enabled=True, base_enabled=True)
     core = ControlCore(cm, 1e-3, box, world.data.qpos[0:3].copy())
+    while not core.arm_shaped:
+        command, _ = core.tick(backend.read())
+        backend.write(command)
     frames = []
     for k in range(ticks):
         if k == ticks // 2:
@@ -36,7 +40,7 @@ def record_feedback(cm, ticks: int):
         frames.append(fb)
         command, _ = core.tick(fb)
         backend.write(command)
-    return frames, box
+    return frames, core
 
 
 def percentiles(samples: list[float]) -> str:
@@ -50,9 +54,8 @@ def main() -> None:
     parser.add_argument("--scenario", action="store_true", help="also run slope-guide unpaced")
     args = parser.parse_args()
     cm = build_controller_model()
-    frames, box = record_feedback(cm, args.ticks)
+    frames, core = record_feedback(cm, args.ticks)
 
-    core = ControlCore(cm, 1e-3, box, np.zeros(3))
     estimate, control, step = [], [], []
     for fb in frames:
         t0 = time.perf_counter()

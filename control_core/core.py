@@ -62,6 +62,10 @@ CROSSFADE_S = 0.1  # s, blend from the old law's torque after a change of hand o
 GAIN_TAU_S = 0.05
 FAULT_HOLD_S = 0.05
 UPPER = slice(3, 12)  # waist, hip, arm in actuated order
+# What a tick reports for a level that did not run (read-only: shared by every report).
+_NO_COM, _NO_HAND, _NO_POSTURE = (np.full(n, np.nan) for n in (2, 3, 9))
+for _unset in (_NO_COM, _NO_HAND, _NO_POSTURE):
+    _unset.setflags(write=False)
 WHEELS = slice(0, 3)
 
 
@@ -305,7 +309,7 @@ class ControlCore:
         levels = {lvl.name: lvl.error for lvl in out.levels}
         if "hand" in levels:
             self._last_hand_error = levels["hand"]
-        com_error = levels.get("com", np.full(2, np.nan))
+        com_error = levels.get("com", _NO_COM)
         return TickReport(
             time_s=fb.time_s,
             q=est.q,
@@ -313,8 +317,8 @@ class ControlCore:
             tau=tau,
             saturated=out.saturated,
             com_error=com_error,
-            hand_error=levels.get("hand", np.full(3, np.nan)),
-            posture_error=levels.get("posture", np.full(9, np.nan)),
+            hand_error=levels.get("hand", _NO_HAND),
+            posture_error=levels.get("posture", _NO_POSTURE),
             enable=enable,
             valid=out.valid,
         )

@@ -43,6 +43,7 @@ class RobotDynamics:
         self._root_frame = self.model.getFrameId("root")
         self.q = pin.neutral(self.model)
         self.v = np.zeros(self.nv)
+        self._lower = np.tril_indices(self.nv, -1)
         self.mass_inverse = np.zeros((self.nv, self.nv))  # A^-1 (nv, nv); the law needs only the inverse
         self.bias = np.zeros(self.nv)  # b + g (nv,), N / N m
         # Frame terms are asked for by several tasks and the constraints: computed once a tick.
@@ -64,8 +65,10 @@ class RobotDynamics:
         pin.updateFramePlacements(m, d)
         pin.jacobianCenterOfMass(m, d, False)
         pin.computeMinverse(m, d, q)
-        upper = np.triu(d.Minv)
-        self.mass_inverse = upper + np.triu(upper, 1).T
+        # Pinocchio fills the upper triangle only: mirror it.
+        a_inv = d.Minv.copy()
+        a_inv[self._lower] = a_inv.T[self._lower]
+        self.mass_inverse = a_inv
 
     def base_rotation(self) -> np.ndarray:
         """World rotation (3, 3) of the base."""

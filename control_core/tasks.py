@@ -68,7 +68,7 @@ class Task(ABC):
 
     def _checked_goal(self, goal: np.ndarray) -> np.ndarray:
         goal = np.asarray(goal, dtype=float)
-        if goal.shape != (self.dim,) or not np.all(np.isfinite(goal)):
+        if goal.shape != (self.dim,) or not math.isfinite(goal.sum()):  # a sum is finite iff every term is
             raise ConfigError(f"{self.name} goal", goal.tolist(), f"{self.dim} finite numbers")
         return goal
 
@@ -94,7 +94,7 @@ class Task(ABC):
 
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
         """Desired acceleration (dim,): a_ref = -kp clip(x - goal) - kv (xdot - goal_velocity)."""
-        error = np.clip(state.x - self.goal, -self.max_error, self.max_error)
+        error = np.minimum(np.maximum(state.x - self.goal, -self.max_error), self.max_error)
         return -self.gains.kp * error - self.gains.kv * (xdot - self.goal_velocity)
 
 
@@ -128,7 +128,7 @@ class ComTask(Task):
         y = np.array([h @ d_dot, h_perp @ d_dot])
         # xdot = H^T d_dot + psi_dot (x2, -x1): the axes turn at the heading rate.
         turn = np.array([x[1], -x[0]])
-        jacobian = np.vstack([h @ j_d, h_perp @ j_d]) + np.outer(turn, j_psi)
+        jacobian = np.array([h, h_perp]) @ j_d + turn[:, None] * j_psi
         drift = (
             np.array([h @ dd_drift, h_perp @ dd_drift])
             + 2 * psi_dot * np.array([y[1], -y[0]])

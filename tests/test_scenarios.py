@@ -58,6 +58,8 @@ def test_outputs_are_written(transition_run, tmp_path):
     saved = json.loads((tmp_path / "metrics.json").read_text())
     for key in ("com_error_max_m", "min_wheel_normal_force_n", "biart_error_max_rad", "model_path", "realtime_factor"):
         assert key in saved
+    assert saved["path"] == "bridge (sim topology)", "scenarios reach the robot through the CAN bridge"
+    assert saved["bridge_faults"] == {} and saved["bridge_incomplete_cycles"] == 0
     trajectory = np.load(tmp_path / "trajectory.npz")
     assert trajectory["qpos"].shape == (len(trajectory["time"]), 56)
     assert (tmp_path / "report.png").stat().st_size > 10_000
