@@ -47,9 +47,10 @@ POSTURE_GOAL_SPEED = 1.0  # rad/s (norm over the 9 joints)
 # of bending the elbow: seen standing, the arm stayed straight against its elbow limit with
 # the posture 1.6 rad from nominal, the lowest level unable to bend it out.
 # On a slope the COM task leans the torso, so "shaped" is also a posture that has come to rest
-# (below POSTURE_AT_REST, rad/s) once its goal is the nominal.
+# (below POSTURE_AT_REST, rad/s) AT_REST_AFTER_S after its goal reached the nominal.
 POSTURE_SHAPED = 0.15
 POSTURE_AT_REST = 0.05
+AT_REST_AFTER_S = 0.5  # s after the posture goal reached the nominal
 SHAPE_MAX_S = 3.0
 # Parking: a base that stood still (below PARK_SPEED for PARK_AFTER_S) is held
 # where it is by a weak spring, so a small model error cannot creep it away (on
@@ -112,6 +113,7 @@ class ControlCore:
         self._hand_mode = intent.hand_mode
         self._shaping_s: float | None = 0.0  # time spent shaping the arm; None once the hand task is on
         self._guide_rest = self.nominal_guide_offset  # the guide goal with no operator goal
+        self._glided_s = 0.0  # how long the posture goal has been at the nominal while shaping
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
         )
@@ -204,16 +206,26 @@ class ControlCore:
         self._held_world_goal = self.world_hand.evaluate(self.dyn).x
         posture = self.posture.evaluate(self.dyn)
         error, rate = posture.x - NOMINAL_POSTURE, posture.jacobian @ self.dyn.v
-        shaped = np.array_equal(self.posture.goal, NOMINAL_POSTURE) and (
-            math.sqrt(error @ error) < POSTURE_SHAPED or math.sqrt(rate @ rate) < POSTURE_AT_REST
+        if not np.array_equal(self.posture.goal, NOMINAL_POSTURE):
+            self._glided_s = 0.0
+        else:
+            self._glided_s += self.dt
+        shaped = self._glided_s > 0 and (
+            math.sqrt(error @ error) < POSTURE_SHAPED
+            or (self._glided_s >= AT_REST_AFTER_S and math.sqrt(rate @ rate) < POSTURE_AT_REST)
         )
         if shaped or self._shaping_s >= SHAPE_MAX_S:
             self._shaping_s = None
             self.controller.tasks = self._tasks()
             self._start_crossfade()
-            # With no goal from the operator, the hand rests where the shaped arm holds it (on a
-            # slope the leaning torso puts it elsewhere than the home offset).
-            self._guide_rest = self.guide.evaluate(self.dyn).x
+            # With no goal from the operator the hand rests at the home offset, which the nominal
+            # posture puts it at; a posture that came to rest elsewhere (the torso leaning on a
+            # slope) would fight that offset from the lowest level, so the hand rests where the
+            # arm holds it (seen: parked on the ramp, the home offset drew the arm 1.2 rad off
+            # nominal and the base crept 3 cm; on the flat, resting the hand short of the home
+            # offset tipped slope-guide on the way down).
+            near = math.sqrt(error @ error) < POSTURE_SHAPED
+            self._guide_rest = self.nominal_guide_offset if near else self.guide.evaluate(self.dyn).x
         hand.set_goal(current)  # bumpless when it joins
 
     def _glide_gains(self, intent: Intent) -> None:
