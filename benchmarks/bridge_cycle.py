@@ -33,7 +33,9 @@ def run(seconds: float, paced: bool, cm) -> None:
         box.update(upper_body_enabled=True, base_enabled=True)
         core = ControlCore(cm, topo.period_s, box, world.data.qpos[0:3].copy())
         loop = ControlLoop(master, core, topo.period_s, paced=False)
-        loop.run(500)  # enable ramp and settling, not measured
+        while not core.arm_shaped:  # the enable sequence, not measured: then the whole law runs
+            loop.tick()
+        loop.run(300)
         before = master.stats()
         loop = ControlLoop(master, core, topo.period_s, paced=paced)
         cpu0, wall0 = time.process_time(), time.perf_counter()

@@ -34,7 +34,8 @@ from hw_bridge.topology import Topology
 
 STOPPED_SPEED = 0.05  # rad/s: a quick-stopping joint slower than this has stopped
 SIMULATED_INTERFACES = ("virtual",)  # besides SocketCAN's vcan* channels
-POLL_S = 0.0005  # s: how long the server waits on one bus for its SYNC before looking at the others
+POLL_S = 0.002  # s: how long the server waits on one bus for its SYNC before looking at the others (each
+# wake-up takes the GIL from the controller; SDO on another bus waits at most this long)
 
 
 @dataclass(frozen=True)
