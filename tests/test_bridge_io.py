@@ -52,14 +52,14 @@ def test_the_recording_is_a_candump_log_that_python_can_replays(tmp_path):
     assert received == len(frames)
 
 
+def simulate(*args: str) -> subprocess.CompletedProcess:
+    """`workstation simulate ARGS` as a user runs it."""
+    command = [sys.executable, "-m", "workstation.cli", "simulate", *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+
+
 def test_simulate_command_runs_the_stand_in_and_stops():
-    done = subprocess.run(
-        [sys.executable, "-m", "workstation.cli", "simulate", "--topology", "sim", "--seconds", "0.2"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    done = simulate("--topology", "sim", "--seconds", "0.2")
     assert done.returncode == 0, done.stderr
     assert "hip=5" in done.stdout and "imu=64" in done.stdout and "stopped" in done.stdout
 
@@ -67,24 +67,12 @@ def test_simulate_command_runs_the_stand_in_and_stops():
 def test_a_bad_topology_file_is_refused_by_name(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text((PRESET_DIR / "sim.toml").read_text().replace("node_id = 5", "node_id = 4"))
-    done = subprocess.run(
-        [sys.executable, "-m", "workstation.cli", "simulate", "--topology", str(bad), "--seconds", "0.1"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    done = simulate("--topology", str(bad), "--seconds", "0.1")
     assert done.returncode == 2 and "joints.hip.node_id" in done.stderr
 
 
 def test_the_stand_in_refuses_a_real_bus():
-    done = subprocess.run(
-        [sys.executable, "-m", "workstation.cli", "simulate", "--topology", "real", "--seconds", "0.1"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    done = simulate("--topology", "real", "--seconds", "0.1")
     assert done.returncode == 2 and "never beside real drives" in done.stderr
 
 
