@@ -25,6 +25,7 @@ robot needs a hardwired emergency stop that cuts motor power):
 from __future__ import annotations
 
 import enum
+import logging
 import threading
 import time
 from dataclasses import dataclass
@@ -33,7 +34,7 @@ import canopen
 import numpy as np
 
 from control_core.backend import Backend, BusFeedback, DriveCommand
-from hw_bridge.bus_load import check_bus_load
+from hw_bridge.bus_load import check_bus_load, format_bus_loads
 from hw_bridge.can_bus import BusLink, TrafficStats
 from hw_bridge.cia402 import HOLD, State, next_command, state_of
 from hw_bridge.errors import BridgeError, ProtocolError
@@ -60,6 +61,7 @@ from hw_bridge.pdo import (
 )
 from hw_bridge.topology import Topology
 
+log = logging.getLogger(__name__)
 CYCLIC_SYNCHRONOUS_TORQUE = 10
 CIA402_PROFILE = 0x0192  # 0x1000 low word of a drive
 QUICK_STOP_ON_MASTER_LOSS = 3  # 0x6007
@@ -113,7 +115,8 @@ class CanMaster(Backend):
     def __init__(
         self, topology: Topology, *, feedback_wait_s: float = 0.05, sdo_timeout_s: float = 0.3, latency_window=10000
     ) -> None:
-        check_bus_load(topology)  # a topology over 100 % is refused here, over 80 % warned
+        loads = check_bus_load(topology)  # a topology over 100 % is refused here, over 80 % warned
+        log.info("topology %s at %g Hz:\n%s", topology.name, topology.control_rate_hz, format_bus_loads(loads))
         if not 0 < feedback_wait_s <= 1.0:
             raise BridgeError(f"feedback_wait_s = {feedback_wait_s!r}: expected 0 < wait <= 1 s")
         self.topology = topology

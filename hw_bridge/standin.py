@@ -18,6 +18,7 @@ As its own process: `workstation simulate --topology vcan`.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from hw_bridge.pdo import MASTER_NODE_ID, SYNC_COB_ID, JointScaling, heartbeat_c
 from hw_bridge.sim_world import ImuNoise, SimWorld
 from hw_bridge.topology import Topology
 
+log = logging.getLogger(__name__)
 STOPPED_SPEED = 0.05  # rad/s: a quick-stopping joint slower than this has stopped
 SIMULATED_INTERFACES = ("virtual",)  # besides SocketCAN's vcan* channels
 POLL_S = 0.002  # s: how long the server waits on one bus for its SYNC before looking at the others (each
@@ -129,6 +131,15 @@ class StandIn:
 
     # -- the cycle --------------------------------------------------------------------------------
     def _serve(self) -> None:
+        try:
+            self._serve_buses()
+        except Exception:
+            # A robot whose simulation broke falls silent on the bus (the master then declares
+            # its drives lost); say why here, where it happened.
+            log.exception("stand-in: the simulation stopped")
+            raise
+
+    def _serve_buses(self) -> None:
         links = list(self.links.items())
         while not self._stop.is_set():
             waiting = None
