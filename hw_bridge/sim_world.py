@@ -21,6 +21,7 @@ from models.brakes import DriveBrakes
 from models.drive_check import load, wheel_index_of_geoms
 from models.mjcf_builder import ACTUATED_JOINTS
 from models.parameters import load_parameters
+from models.state_conversion import actuated_addresses
 
 
 @dataclass(frozen=True)
@@ -49,10 +50,7 @@ class SimWorld:
         params = load_parameters()
         self._wheel_radius = params.base.wheel_radius
         self.brakes = DriveBrakes(self.model, params)
-        joints = [self.model.joint(j) for j in ACTUATED_JOINTS]
-        self._qadr = np.array([self.model.jnt_qposadr[j.id] for j in joints])
-        self._vadr = np.array([self.model.jnt_dofadr[j.id] for j in joints])
-        self._actuator = np.array([self.model.actuator(j).id for j in ACTUATED_JOINTS])
+        self._qadr, self._vadr, self._actuator = actuated_addresses(self.model)
         self.torque_limits = self.model.actuator_ctrlrange[self._actuator, 1].copy()
         self._enabled = np.ones(12, bool)
         self.set_enabled(np.zeros(12, bool))  # the robot powers up with every drive disabled

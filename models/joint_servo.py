@@ -14,7 +14,8 @@ import mujoco
 import numpy as np
 
 from control_core.linalg import cross_rows
-from models.mjcf_builder import ACTUATED_JOINTS, WHEEL_JOINTS
+from models.mjcf_builder import WHEEL_JOINTS
+from models.state_conversion import actuated_addresses
 
 # Joint PD gains for waist, hip, arm_j0..6 (N m/rad; damping = ratio * kp, s).
 UPPER_KP = np.array([300.0, 2000.0, 200.0, 200.0, 100.0, 100.0, 20.0, 20.0, 20.0])
@@ -39,10 +40,7 @@ class JointServo:
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, wheel_radius: float) -> None:
         self._model = model
-        joints = [model.joint(j) for j in ACTUATED_JOINTS]
-        self._qadr = np.array([model.jnt_qposadr[j.id] for j in joints])
-        self._vadr = np.array([model.jnt_dofadr[j.id] for j in joints])
-        self._actuator = np.array([model.actuator(j).id for j in ACTUATED_JOINTS])
+        self._qadr, self._vadr, self._actuator = actuated_addresses(model)
         self._wheel_body = [model.body(f"{w}_link").id for w in WHEEL_JOINTS]
         self._base = model.body("base").id
         self._limit = model.actuator_ctrlrange[self._actuator, 1]

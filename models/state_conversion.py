@@ -10,11 +10,32 @@ are left untouched when writing back.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import mujoco
 import numpy as np
 import pinocchio as pin
 
 from models.errors import ModelError
+from models.mjcf_builder import ACTUATED_JOINTS
+
+
+class ActuatedAddresses(NamedTuple):
+    """Where the 12 actuated joints (ACTUATED_JOINTS order) live in a MuJoCo model:
+    qpos (12,), qvel (12,) and actuator (12,) indices."""
+
+    qpos: np.ndarray
+    qvel: np.ndarray
+    actuator: np.ndarray
+
+
+def actuated_addresses(model: mujoco.MjModel) -> ActuatedAddresses:
+    joints = [model.joint(j) for j in ACTUATED_JOINTS]
+    return ActuatedAddresses(
+        np.array([model.jnt_qposadr[j.id] for j in joints]),
+        np.array([model.jnt_dofadr[j.id] for j in joints]),
+        np.array([model.actuator(j).id for j in ACTUATED_JOINTS]),
+    )
 
 
 def _quat_wxyz_to_matrix(quat: np.ndarray) -> np.ndarray:
