@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import socket
 import threading
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import can
@@ -38,6 +39,12 @@ class TrafficStats:
     received: int
     unknown: int
     malformed: int
+
+    @classmethod
+    def total(cls, stats: Iterable[TrafficStats]) -> TrafficStats:
+        """The sum over several buses."""
+        stats = list(stats)
+        return cls(sum(s.received for s in stats), sum(s.unknown for s in stats), sum(s.malformed for s in stats))
 
 
 class TrafficCounter(can.Listener):
@@ -74,7 +81,6 @@ class BusLink:
         self.counter = TrafficCounter()
         self.counter.expected.add(SYNC_COB_ID)
         self.network.listeners.append(self.counter)
-        self._fd = spec.fd
         self._messages: dict[int, can.Message] = {}
         self._sync = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
         self.bus: can.BusABC | None = None
@@ -132,7 +138,7 @@ class BusLink:
         msg = self._messages.get(cob_id)
         if msg is None:
             msg = self._messages[cob_id] = can.Message(
-                arbitration_id=cob_id, is_extended_id=False, is_fd=self._fd, bitrate_switch=self._fd
+                arbitration_id=cob_id, is_extended_id=False, is_fd=self.spec.fd, bitrate_switch=self.spec.fd
             )
         msg.data, msg.dlc = data, len(data)
         with self.network.send_lock:

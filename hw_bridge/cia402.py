@@ -12,6 +12,10 @@ from types import MappingProxyType
 
 from hw_bridge.errors import ProtocolError
 
+CYCLIC_SYNCHRONOUS_TORQUE = 10  # 0x6060 modes of operation
+# 0x6007 abort connection option codes: what a drive does when it loses its master
+ABORT_NO_ACTION, ABORT_FAULT, ABORT_DISABLE_VOLTAGE, ABORT_QUICK_STOP = 0, 1, 2, 3
+
 
 class State(enum.Enum):
     """A CiA 402 power state. Torque is applied only in OPERATION_ENABLED."""
@@ -154,6 +158,9 @@ TRANSITIONS_QUICK_STOP_HOLD: MappingProxyType[tuple[State, Command], State] = Ma
 QUICK_STOP_OPTION_CODES = range(1, 9)  # 0x605A values this drive implements (0, "disable drive", is not)
 
 
+_STATUSWORDS = {state: statusword(state) for state in State}  # what a drive reports, by state
+
+
 class DriveStateMachine:
     """The drive side of CiA 402, for one drive; driven by controlwords, faults and `tick()`.
 
@@ -178,7 +185,7 @@ class DriveStateMachine:
     @property
     def statusword(self) -> int:
         """0x6041 for the current state (voltage enabled, remote)."""
-        return statusword(self._state)
+        return _STATUSWORDS[self._state]
 
     @property
     def torque_enabled(self) -> bool:

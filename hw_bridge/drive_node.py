@@ -13,16 +13,22 @@ from __future__ import annotations
 from canopen.sdo import SdoAbortedError
 
 from hw_bridge.can_bus import BusLink
-from hw_bridge.cia402 import DriveStateMachine, State
+from hw_bridge.cia402 import (
+    ABORT_DISABLE_VOLTAGE,
+    ABORT_FAULT,
+    ABORT_NO_ACTION,
+    ABORT_QUICK_STOP,
+    CYCLIC_SYNCHRONOUS_TORQUE,
+    DriveStateMachine,
+    State,
+)
 from hw_bridge.pdo import DRIVE_EDS, DRIVE_RX_OBJECTS, DRIVE_TX_OBJECTS, MASTER_NODE_ID
 from hw_bridge.sim_node import ABORT_VALUE_RANGE, Pdo, SimulatedNode
 from hw_bridge.topology import JointSpec
 
-CYCLIC_SYNCHRONOUS_TORQUE = 10  # 0x6060
 EMCY_HEARTBEAT_LOST = 0x8130  # "life guard error or heartbeat error"
 EMCY_OVERCURRENT = 0x2310  # "continuous over current", for simulated drive faults
 ERROR_REGISTER_GENERIC, ERROR_REGISTER_CURRENT, ERROR_REGISTER_COMMUNICATION = 0x01, 0x02, 0x10
-ABORT_NO_ACTION, ABORT_FAULT, ABORT_DISABLE_VOLTAGE, ABORT_QUICK_STOP = 0, 1, 2, 3  # 0x6007
 CONTROLWORD, TARGET_TORQUE = (0x6040, 0), (0x6071, 0)
 POSITION, VELOCITY, STATUS, TORQUE = (0x6064, 0), (0x606C, 0), (0x6041, 0), (0x6077, 0)
 _RPDO1 = (0x1400, 0x1600)
@@ -33,7 +39,6 @@ class SimulatedDrive(SimulatedNode):
 
     def __init__(self, spec: JointSpec, link: BusLink) -> None:
         self.spec = spec
-        self.machine = DriveStateMachine()
         self.rpdo = Pdo()
         self.rated_torque_mnm = round(1000 * spec.rated_torque_nm)
         self.max_torque_per_mille = round(1000 * spec.torque_limit_nm / spec.rated_torque_nm)
@@ -148,9 +153,8 @@ class SimulatedDrive(SimulatedNode):
         return self.machine.torque_enabled and self.operational and self.mode == CYCLIC_SYNCHRONOUS_TORQUE
 
     def target_per_mille(self) -> int:
-        """The torque to apply, per mille of rated torque, clipped at this drive's own limit (0x6072)."""
-        if not self.torque_enabled:
-            return 0
+        """The commanded torque, per mille of rated torque, clipped at this drive's own limit (0x6072);
+        applied only while `torque_enabled`."""
         limit = self.max_torque_per_mille
         return max(-limit, min(limit, self.values[TARGET_TORQUE]))
 

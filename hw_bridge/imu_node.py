@@ -10,21 +10,14 @@ import numpy as np
 
 from hw_bridge.can_bus import BusLink
 from hw_bridge.pdo import (
-    ACCEL_LSB,
-    GYRO_LSB,
-    IMU_ACCELERATION,
-    IMU_ANGULAR_RATE,
     IMU_EDS,
-    IMU_QUATERNION,
+    IMU_LSB,
     IMU_TX_OBJECTS,
-    QUAT_LSB,
     encode_i16,
 )
 from hw_bridge.sim_node import SimulatedNode
 
-_FIELDS = tuple((o.index, o.subindex) for o in (*IMU_QUATERNION, *IMU_ANGULAR_RATE, *IMU_ACCELERATION))
-# One LSB per field, in _FIELDS order, so that a reading is encoded in one vector operation.
-_LSB = np.array([QUAT_LSB] * 4 + [GYRO_LSB] * 3 + [ACCEL_LSB] * 3)
+_FIELDS = tuple(IMU_TX_OBJECTS)  # (index, subindex) of every field, in IMU_LSB order
 
 
 class SimulatedImu(SimulatedNode):
@@ -34,6 +27,6 @@ class SimulatedImu(SimulatedNode):
 
     def publish(self, quat: np.ndarray, gyro: np.ndarray, accel: np.ndarray) -> None:
         """Send a reading: quat (4,) (w, x, y, z), gyro (3,) rad/s and accel (3,) m/s^2 in the IMU frame."""
-        units = encode_i16(np.concatenate((quat, gyro, accel)), _LSB).tolist()
+        units = encode_i16(np.concatenate((quat, gyro, accel)), IMU_LSB).tolist()
         self.values.update(zip(_FIELDS, units, strict=True))
         self.send_tpdos()

@@ -32,20 +32,27 @@ from dataclasses import dataclass
 
 import canopen
 import numpy as np
+from canopen.pdo.base import PDO_NOT_VALID
 
 from control_core.backend import Backend, BusFeedback, DriveCommand
 from hw_bridge.bus_load import check_bus_load, format_bus_loads
 from hw_bridge.can_bus import BusLink, TrafficStats
-from hw_bridge.cia402 import HOLD, State, next_command, state_of
+from hw_bridge.cia402 import (
+    ABORT_QUICK_STOP,
+    CYCLIC_SYNCHRONOUS_TORQUE,
+    HOLD,
+    State,
+    next_command,
+    state_of,
+)
 from hw_bridge.errors import BridgeError, ProtocolError
 from hw_bridge.pdo import (
-    ACCEL_LSB,
     DRIVE_EDS,
     DRIVE_RPDO1,
     DRIVE_TPDO1,
     DRIVE_TPDO2,
-    GYRO_LSB,
     IMU_EDS,
+    IMU_LSB,
     IMU_TPDO1,
     IMU_TPDO2,
     IMU_TPDO3,
@@ -62,14 +69,12 @@ from hw_bridge.pdo import (
 from hw_bridge.topology import Topology
 
 log = logging.getLogger(__name__)
-CYCLIC_SYNCHRONOUS_TORQUE = 10
 CIA402_PROFILE = 0x0192  # 0x1000 low word of a drive
-QUICK_STOP_ON_MASTER_LOSS = 3  # 0x6007
 NMT_OPERATIONAL_STATE = 0x05  # the master's heartbeat payload
 LIVENESS_FAULT = -1  # fault code of a drive whose feedback stopped (EMCY codes are >= 0)
-_COB_INVALID = 1 << 31
 UPPER_BODY = slice(3, 12)  # waist, hip, arm in actuated order
 BASE = slice(0, 3)
+IMU_FIELDS = (slice(0, 4), slice(4, 7), slice(7, 10))  # of each IMU TPDO
 
 
 class Group(enum.Enum):
@@ -81,7 +86,18 @@ class Group(enum.Enum):
 
     @property
     def joints(self) -> slice:
-        return {Group.UPPER_BODY: UPPER_BODY, Group.BASE: BASE, Group.ALL: slice(0, 12)}[self]
+        return _GROUP_JOINTS[self]
+
+
+_GROUP_JOINTS = {Group.UPPER_BODY: UPPER_BODY, Group.BASE: BASE, Group.ALL: slice(0, 12)}
+# The controlword for each (drive state, target state, fault reset requested): one lookup a drive a cycle.
+_TARGETS = (State.OPERATION_ENABLED, State.SWITCH_ON_DISABLED, State.QUICK_STOP_ACTIVE)
+_CONTROLWORD = {
+    (state, target, reset): (next_command(state, target, reset) or HOLD[target]).value
+    for state in State
+    for target in _TARGETS
+    for reset in (False, True)
+}
 
 
 @dataclass(frozen=True)
@@ -125,11 +141,7 @@ class CanMaster(Backend):
         joints = topology.joints
         self.names = tuple(j.name for j in joints)
         self.links = {b.name: BusLink(b) for b in topology.buses}
-        self.scaling = JointScaling(
-            np.array([j.counts_per_rad for j in joints]),
-            np.array([j.rated_torque_nm for j in joints]),
-            np.array([float(j.direction) for j in joints]),
-        )
+        self.scaling = JointScaling.from_joints(topology.joints)
         self._rpdo = PdoCodec(DRIVE_RPDO1)
         self._tpdo1, self._tpdo2 = PdoCodec(DRIVE_TPDO1), PdoCodec(DRIVE_TPDO2)
         self._imu_codecs = (PdoCodec(IMU_TPDO1), PdoCodec(IMU_TPDO2), PdoCodec(IMU_TPDO3))
@@ -151,7 +163,9 @@ class CanMaster(Backend):
         bus_names = list(self.links)
         self._bus_of = [bus_names.index(j.bus) for j in joints]
         self._imu_bus = bus_names.index(topology.imu.bus)
-        self._pending = [0] * len(bus_names)  # frames still expected this cycle, per bus
+        # Frames each bus answers a cycle: two TPDOs per drive, three for the IMU.
+        self._expected = [2 * sum(j.bus == b for j in joints) + 3 * (b == topology.imu.bus) for b in bus_names]
+        self._pending = list(self._expected)  # frames still expected this cycle, per bus
         self._lock = threading.Lock()  # the operator's requests (other threads) against the cycle
         # Safety state.
         self._allowed = np.zeros(n, bool)  # per group enable: the operator's
@@ -212,9 +226,7 @@ class CanMaster(Backend):
             self._allowed[:] = False
             for _ in range(3):  # Operation enabled -> Switch on disabled is one command; repeat for lost frames
                 self._cycle(np.zeros(len(self.names)), np.zeros(len(self.names), bool))
-        for task in self._heartbeats:
-            task.stop()
-        self._heartbeats.clear()
+        self.stop_heartbeat()
         for link in self.links.values():
             if link.bus is not None:
                 link.network.nmt.state = "PRE-OPERATIONAL"  # broadcast: no PDOs without a master
@@ -230,7 +242,7 @@ class CanMaster(Backend):
         node = canopen.RemoteNode(node_id, canopen.import_od(str(eds), node_id))
         node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout_s
         link.network.add_node(node)
-        link.expect(0x580 + node_id, heartbeat_cob_id(node_id), emcy_cob_id(node_id))
+        link.expect(node.sdo.tx_cobid, heartbeat_cob_id(node_id), emcy_cob_id(node_id))
         node.emcy.add_callback(lambda entry, name=name, index=index: self._on_emcy(name, index, entry))
         if index is None:
             for k, codec in enumerate(self._imu_codecs):
@@ -253,7 +265,7 @@ class CanMaster(Backend):
             raise BridgeError(f"node {j.node_id} ({j.name}): did not enter cyclic synchronous torque mode")
         node.sdo[0x6076].raw = round(1000 * j.rated_torque_nm)
         node.sdo[0x6072].raw = round(1000 * j.torque_limit_nm / j.rated_torque_nm)
-        node.sdo[0x6007].raw = QUICK_STOP_ON_MASTER_LOSS
+        node.sdo[0x6007].raw = ABORT_QUICK_STOP  # on loss of the master
         node.sdo[0x1016][1].raw = (MASTER_NODE_ID << 16) | self.topology.heartbeat_consumer_ms
         node.sdo[0x1017].raw = 0  # the drives' liveness is their TPDOs
 
@@ -291,14 +303,13 @@ class CanMaster(Backend):
         self._heartbeats.clear()
 
     def stats(self) -> MasterStats:
-        traffic = [link.counter.stats() for link in self.links.values()]
         count = min(self._latency_count, len(self._latency))
         return MasterStats(
             self.cycles,
             self.incomplete,
             self._latency[:count].copy(),
             self._faults.copy(),
-            TrafficStats(*(sum(getattr(t, f) for t in traffic) for f in ("received", "unknown", "malformed"))),
+            TrafficStats.total(link.counter.stats() for link in self.links.values()),
             tuple(self._emcy),
         )
 
@@ -323,22 +334,15 @@ class CanMaster(Backend):
             self._reset[:] = False
         self._seen[:] = faulted[:, None]  # a faulted drive's feedback is not waited for
         self._imu_seen[:] = False
-        pending = [0] * len(self._pending)
-        for i, bus in enumerate(self._bus_of):
-            pending[bus] += 0 if faulted[i] else 2
-        pending[self._imu_bus] += 3
+        pending = list(self._expected)
+        for i in np.flatnonzero(faulted):
+            pending[self._bus_of[i]] -= 2
         self._pending = pending
-        words = []
-        for i, state in enumerate(self._state):
-            target = (
-                State.QUICK_STOP_ACTIVE
-                if self._quick_stop[i]
-                else State.OPERATION_ENABLED
-                if drive_on[i]
-                else State.SWITCH_ON_DISABLED
-            )
-            command = next_command(state, target, bool(reset[i])) or HOLD[target]
-            words.append(command.value)
+        targets = np.where(self._quick_stop, 2, np.where(drive_on, 0, 1)).tolist()  # index into _TARGETS
+        words = [
+            _CONTROLWORD[state, _TARGETS[target], r]
+            for state, target, r in zip(self._state, targets, reset.tolist(), strict=True)
+        ]
         pack = self._rpdo.pack
         sync_time = time.perf_counter()
         for link, drives in self._plan:
@@ -372,8 +376,8 @@ class CanMaster(Backend):
 
     def _make_feedback(self) -> BusFeedback:
         s = self.scaling
-        imu = self._imu
-        quat = imu[0:4] * QUAT_LSB
+        imu = self._imu * IMU_LSB
+        quat = imu[0:4]
         norm = float(np.linalg.norm(quat))
         imu_lost = self._imu_missing >= self.topology.feedback_timeout_cycles
         fault = (self._faults != 0) | np.array([st in (State.FAULT, State.FAULT_REACTION_ACTIVE) for st in self._state])
@@ -385,8 +389,8 @@ class CanMaster(Backend):
             enabled=np.array([st is State.OPERATION_ENABLED for st in self._state]),
             fault=fault | imu_lost,
             imu_quat=quat / norm if norm > 0 else quat,  # i16 rounding leaves |q| = 1 +- 1e-4
-            imu_gyro=imu[4:7] * GYRO_LSB,
-            imu_accel=imu[7:10] * ACCEL_LSB,
+            imu_gyro=imu[4:7],
+            imu_accel=imu[7:10],
         )
 
     # -- notifier threads -------------------------------------------------------------------------
@@ -396,7 +400,7 @@ class CanMaster(Backend):
 
     def _on_tpdo1(self, i: int, data: bytearray) -> None:
         if len(data) != self._tpdo1.size:
-            self.links[self.topology.joints[i].bus].counter.count_malformed()
+            self._plan[self._bus_of[i]][0].counter.count_malformed()
             return
         self._position[i], self._velocity[i] = self._tpdo1.unpack(data)
         if not self._seen[i, 0]:
@@ -404,7 +408,7 @@ class CanMaster(Backend):
             self._pending[self._bus_of[i]] -= 1
 
     def _on_tpdo2(self, i: int, data: bytearray) -> None:
-        link = self.links[self.topology.joints[i].bus]
+        link = self._plan[self._bus_of[i]][0]
         if len(data) != self._tpdo2.size:
             link.counter.count_malformed()
             return
@@ -421,10 +425,9 @@ class CanMaster(Backend):
 
     def _on_imu(self, k: int, codec: PdoCodec, data: bytearray) -> None:
         if len(data) != codec.size:
-            self.links[self.topology.imu.bus].counter.count_malformed()
+            self._plan[self._imu_bus][0].counter.count_malformed()
             return
-        start = (0, 4, 7)[k]
-        self._imu[start : start + len(codec.mapping.entries)] = codec.unpack(data)
+        self._imu[IMU_FIELDS[k]] = codec.unpack(data)
         if not self._imu_seen[k]:
             self._imu_seen[k] = True
             self._pending[self._imu_bus] -= 1
@@ -443,7 +446,7 @@ class CanMaster(Backend):
 def _configure_pdo(node: canopen.RemoteNode, comm: int, mapping_index: int, cob_id: int, mapping: PdoMapping) -> None:
     """CiA 301 remapping: invalidate, clear, map, count, synchronous every SYNC, validate."""
     sdo = node.sdo
-    sdo[comm][1].raw = cob_id | _COB_INVALID
+    sdo[comm][1].raw = cob_id | PDO_NOT_VALID
     sdo[mapping_index][0].raw = 0
     for k, value in enumerate(mapping.mapping_values(), start=1):
         sdo[mapping_index][k].raw = value

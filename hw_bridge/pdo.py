@@ -10,11 +10,15 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from hw_bridge.errors import ProtocolError, TopologyError
+
+if TYPE_CHECKING:
+    from hw_bridge.topology import JointSpec
 
 DRIVE_EDS = Path(__file__).parent / "eds" / "dreamer_drive.eds"
 IMU_EDS = Path(__file__).parent / "eds" / "dreamer_imu.eds"
@@ -237,35 +241,54 @@ class JointScaling:
         if bad.any():
             i = int(np.argmax(bad))
             raise TopologyError(f"direction[{i}]", float(self.direction[i]), "+1 or -1")
+        # The conversion factors, once: each conversion is then one multiply on the 1 kHz path.
+        for name, factor in (
+            ("_rad_per_count", self.direction / self.counts_per_rad),
+            ("_counts_per_rad", self.direction * self.counts_per_rad),
+            ("_nm_per_mille", self.direction * self.rated_torque_nm / 1000.0),
+            ("_mille_per_nm", 1000.0 * self.direction / self.rated_torque_nm),
+        ):
+            object.__setattr__(self, name, factor)
+
+    @classmethod
+    def from_joints(cls, joints: Iterable[JointSpec]) -> JointScaling:
+        """The scaling of a topology's drives, in their order."""
+        joints = tuple(joints)
+        return cls(
+            [j.counts_per_rad for j in joints], [j.rated_torque_nm for j in joints], [j.direction for j in joints]
+        )
 
     def position_si(self, counts: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Joint position, rad, from position actual values (0x6064), counts."""
-        return np.asarray(counts) * (self.direction / self.counts_per_rad)
+        return np.asarray(counts) * self._rad_per_count
 
     def velocity_si(self, counts_per_s: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Joint velocity, rad/s, from velocity actual values (0x606C), counts/s."""
-        return np.asarray(counts_per_s) * (self.direction / self.counts_per_rad)
+        return np.asarray(counts_per_s) * self._rad_per_count
 
     def torque_si(self, per_mille: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Joint torque, N m, from torque values (0x6071 / 0x6077), per mille of rated torque."""
-        return np.asarray(per_mille) * (self.direction * self.rated_torque_nm / 1000.0)
+        return np.asarray(per_mille) * self._nm_per_mille
 
     def counts(self, rad: npt.ArrayLike) -> npt.NDArray[np.int64]:
         """Position counts (i32) for joint positions, rad."""
-        return _to_int(np.asarray(rad) * (self.direction * self.counts_per_rad), I32_MIN, I32_MAX)
+        return _to_int(np.asarray(rad) * self._counts_per_rad, I32_MIN, I32_MAX)
 
     def counts_per_s(self, rad_s: npt.ArrayLike) -> npt.NDArray[np.int64]:
         """Velocity counts/s (i32) for joint velocities, rad/s."""
-        return _to_int(np.asarray(rad_s) * (self.direction * self.counts_per_rad), I32_MIN, I32_MAX)
+        return _to_int(np.asarray(rad_s) * self._counts_per_rad, I32_MIN, I32_MAX)
 
     def per_mille(self, torque_nm: npt.ArrayLike) -> npt.NDArray[np.int64]:
         """Torque, per mille of rated torque (i16), for joint torques, N m."""
-        return _to_int(np.asarray(torque_nm) * (1000.0 * self.direction / self.rated_torque_nm), I16_MIN, I16_MAX)
+        return _to_int(np.asarray(torque_nm) * self._mille_per_nm, I16_MIN, I16_MAX)
 
 
 QUAT_LSB = 1.0 / 16384.0  # quaternion component per bit
 GYRO_LSB = 1e-3  # rad/s per bit
 ACCEL_LSB = 1e-2  # m/s^2 per bit
+# Per field of the IMU's TPDOs 1..3 in order (quaternion w, x, y, z; rate x, y, z; acceleration x, y, z).
+IMU_LSB = np.array([QUAT_LSB] * 4 + [GYRO_LSB] * 3 + [ACCEL_LSB] * 3)
+IMU_LSB.setflags(write=False)
 
 
 def encode_i16(value: npt.ArrayLike, lsb: float) -> npt.NDArray[np.int64]:

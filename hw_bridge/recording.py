@@ -10,27 +10,11 @@ other formats (`.asc`, `.blf`, `.csv`, ...).
 
 from __future__ import annotations
 
-import threading
 from pathlib import Path
 
 import can
 
 from hw_bridge.topology import Topology
-
-
-class _Locked(can.Listener):
-    """One log file fed by one notifier thread per bus: writes must not interleave."""
-
-    def __init__(self, inner: can.Listener) -> None:
-        self.inner = inner
-        self._lock = threading.Lock()
-
-    def on_message_received(self, msg: can.Message) -> None:
-        with self._lock:
-            self.inner.on_message_received(msg)
-
-    def stop(self) -> None:
-        self.inner.stop()
 
 
 class BusRecorder:
@@ -41,24 +25,21 @@ class BusRecorder:
         self.path = Path(path)
         self._buses: list[can.BusABC] = []
         self._notifier: can.Notifier | None = None
-        self._logger: _Locked | None = None
 
     def start(self) -> BusRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         for spec in self.topology.buses:
             kwargs = {"fd": True} if spec.fd else {}
             self._buses.append(can.Bus(interface=spec.interface, channel=spec.channel, **kwargs))
-        self._logger = _Locked(can.Logger(self.path))
-        self._notifier = can.Notifier(self._buses, [self._logger], timeout=0.1)
+        # One file fed by a thread per bus: the Notifier serialises its listeners' calls, and its
+        # stop() stops (closes) the Logger.
+        self._notifier = can.Notifier(self._buses, [can.Logger(self.path)], timeout=0.1)
         return self
 
     def stop(self) -> None:
         if self._notifier is not None:
             self._notifier.stop()
             self._notifier = None
-        if self._logger is not None:
-            self._logger.stop()
-            self._logger = None
         for bus in self._buses:
             bus.shutdown()
         self._buses.clear()

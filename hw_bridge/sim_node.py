@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import canopen
+from canopen.pdo.base import PDO_NOT_VALID
 from canopen.sdo import SdoAbortedError
 
 from hw_bridge.can_bus import BusLink
@@ -26,7 +27,6 @@ ABORT_VALUE_RANGE = 0x06090030
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_LENGTH = 0x06040042
 ABORT_STATE = 0x08000022  # "data cannot be transferred or stored because of the present device state"
-_COB_INVALID = 1 << 31
 _NMT_RESET_COMMUNICATION, _NMT_PRE_OPERATIONAL = 0x82, 0x80
 
 Address = tuple[int, int]
@@ -66,7 +66,7 @@ class SimulatedNode:
         self.link = link
         self.node = canopen.LocalNode(node_id, canopen.import_od(str(eds), node_id))
         link.network.add_node(self.node)
-        link.expect(0x600 + node_id)  # SDO requests
+        link.expect(self.node.sdo.rx_cobid)  # SDO requests
         self._tx_indices = tx
         self._tx_objects = tx_objects
         self.tpdos = tuple(Pdo() for _ in tx)
@@ -117,7 +117,7 @@ class SimulatedNode:
         if subindex == 1:
             if self.operational:
                 raise SdoAbortedError(ABORT_STATE)
-            pdo.cob_id, pdo.valid = value & 0x7FF, not value & _COB_INVALID
+            pdo.cob_id, pdo.valid = value & 0x7FF, not value & PDO_NOT_VALID
         elif subindex == 2 and synchronous_only and value != 1:
             raise SdoAbortedError(ABORT_VALUE_RANGE)  # TPDOs are synchronous, sent on every SYNC
 
@@ -132,7 +132,7 @@ class SimulatedNode:
 
     def _load_pdo(self, pdo: Pdo, comm: int, mapping: int, known: Mapping[Address, MappedObject]) -> None:
         cob = self.node.sdo[comm][1].raw
-        pdo.cob_id, pdo.valid = cob & 0x7FF, not cob & _COB_INVALID
+        pdo.cob_id, pdo.valid = cob & 0x7FF, not cob & PDO_NOT_VALID
         count = self.node.sdo[mapping][0].raw
         values = [self.node.sdo[mapping][k].raw for k in range(1, count + 1)]
         pdo.set_mapping(PdoMapping.from_mapping_values(f"0x{mapping:04X}", values, known) if count else None)

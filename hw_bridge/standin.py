@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hw_bridge.can_bus import BusLink
+from hw_bridge.can_bus import BusLink, TrafficStats
 from hw_bridge.drive_node import SimulatedDrive
 from hw_bridge.errors import BridgeError
 from hw_bridge.imu_node import SimulatedImu
@@ -73,11 +73,7 @@ class StandIn:
         self.topology = topology
         self.world = world
         self.links = {b.name: BusLink(b) for b in topology.buses}
-        self.scaling = JointScaling(
-            np.array([j.counts_per_rad for j in topology.joints]),
-            np.array([j.rated_torque_nm for j in topology.joints]),
-            np.array([float(j.direction) for j in topology.joints]),
-        )
+        self.scaling = JointScaling.from_joints(topology.joints)
         self.drives: tuple[SimulatedDrive, ...] = ()
         self.imu: SimulatedImu | None = None
         self._synced: set[str] = set()
@@ -121,13 +117,8 @@ class StandIn:
         return self.drives[self.topology.joint_index(joint)]
 
     def stats(self) -> StandInStats:
-        traffic = [link.counter.stats() for link in self.links.values()]
-        return StandInStats(
-            self.cycles,
-            sum(t.received for t in traffic),
-            sum(t.unknown for t in traffic),
-            sum(t.malformed for t in traffic),
-        )
+        traffic = TrafficStats.total(link.counter.stats() for link in self.links.values())
+        return StandInStats(self.cycles, traffic.received, traffic.unknown, traffic.malformed)
 
     # -- the cycle --------------------------------------------------------------------------------
     def _serve(self) -> None:
@@ -164,9 +155,10 @@ class StandIn:
         self._check_heartbeats()
         for d in self.drives:
             d.on_sync()
-        enabled = np.array([d.torque_enabled for d in self.drives])
-        torque = self.scaling.torque_si([d.target_per_mille() for d in self.drives])
-        self.world.set_enabled(enabled)
+        enabled = [d.torque_enabled for d in self.drives]
+        targets = [d.target_per_mille() if on else 0 for d, on in zip(self.drives, enabled, strict=True)]
+        torque = self.scaling.torque_si(targets)
+        self.world.set_enabled(np.array(enabled))
         self.world.step(torque)
         fb = self.world.feedback()
         s = self.scaling

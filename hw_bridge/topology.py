@@ -25,16 +25,15 @@ from pathlib import Path
 from typing import get_type_hints
 
 from hw_bridge.errors import TopologyError
+from hw_bridge.pdo import I16_MAX, MASTER_NODE_ID  # 0x6071 target torque is i16 per mille of rated torque
 from models.mjcf_builder import ACTUATED_JOINTS
 from models.parameters import Parameters, load_parameters
 
 PRESET_DIR = Path(__file__).with_name("topologies")
 PRESETS = ("sim", "vcan", "real")
 
-MASTER_NODE_ID = 0x7F  # the master's heartbeat id (COB-ID 0x77F), see PROTOCOL.md
 _NODE_IDS = "an int 1..127 other than 0x7F (the master's heartbeat id)"
 _U16_MAX = 0xFFFF  # 0x1016 consumer and 0x1017 producer times are u16 ms
-_I16_MAX = 0x7FFF  # 0x6071 target torque is i16 per mille of rated torque
 
 
 def model_torque_limits(params: Parameters) -> dict[str, float]:
@@ -125,10 +124,10 @@ class JointSpec:
         )
         # 0x6072 is a u16, and a target torque at the limit must still fit the i16 of 0x6071.
         _require(
-            1000 * self.torque_limit_nm / self.rated_torque_nm <= _I16_MAX,
+            1000 * self.torque_limit_nm / self.rated_torque_nm <= I16_MAX,
             f"{key}.torque_limit_nm",
             self.torque_limit_nm,
-            f"<= 32.767 x rated_torque_nm = {_I16_MAX * self.rated_torque_nm / 1000:g} N m (i16 per mille)",
+            f"<= 32.767 x rated_torque_nm = {I16_MAX * self.rated_torque_nm / 1000:g} N m (i16 per mille)",
         )
         _require(self.direction in (1, -1), f"{key}.direction", self.direction, "+1 or -1")
 
