@@ -43,33 +43,33 @@ class ConstrainedDynamics:
         cm = dyn.cm
         nv = dyn.nv
         self.n_act = len(cm.actuated_v)
-        self.selection = np.zeros((self.n_act, nv))  # U (12, nv)
-        self.selection[np.arange(self.n_act), cm.actuated_v] = 1.0
+        self._actuated_v = cm.actuated_v  # U selects these velocity rows
         rows = np.zeros((10, nv))
         rows[0, cm.hip_v], rows[0, cm.thorax_v] = 1.0, -1.0
         rows[1:7] = _contact_rows(cm)
         rows[np.arange(7, 10), [w.v_index for w in cm.wheels]] = 1.0  # braked wheels: zero spin
-        self._rows = rows
+        rows.setflags(write=False)
+        # J_c and its drift (zero: J_c is constant) with the wheels free and locked.
+        self._terms = {False: (rows[:7], np.zeros(7)), True: (rows, np.zeros(10))}
+        for _, drift in self._terms.values():
+            drift.setflags(write=False)
+        self._identity = np.eye(nv)
         self.wheels_locked = False
-        self.jacobian = rows[:7]  # J_c
-        self.drift = np.zeros(7)  # Jdot_c qdot (zero: J_c is constant)
-        self.normal = np.array([0.0, 0.0, 1.0])
-        self.phi_rank = self.n_act
-
-    @property
-    def rows(self) -> int:
-        return 10 if self.wheels_locked else 7
+        self.jacobian, self.drift = self._terms[False]  # J_c (rows, nv), Jdot_c qdot (rows,)
 
     def set_wheels_locked(self, locked: bool) -> None:
         """Braked wheels are three more constraints (their joint velocities are zero)."""
         self.wheels_locked = locked
+        self.jacobian, self.drift = self._terms[locked]
+
+    @property
+    def normal(self) -> np.ndarray:
+        """The ground normal (3,): the base z-axis."""
+        return self.dyn.base_rotation()[:, 2]
 
     # -- phase 1 -------------------------------------------------------------
     def update_configuration(self) -> None:
         """The projections at the dynamics' configuration."""
-        self.normal = self.dyn.base_rotation()[:, 2]
-        self.jacobian = self._rows[: self.rows]
-        self.drift = np.zeros(self.rows)
         self._project()
 
     def _project(self) -> None:
@@ -78,16 +78,16 @@ class ConstrainedDynamics:
         a_inv_jct = a_inv @ jc.T
         self.lambda_c = spd_inverse(jc @ a_inv_jct)
         self.jbar_c = a_inv_jct @ self.lambda_c
-        self.null_c = np.eye(self.dyn.nv) - self.jbar_c @ jc  # N_c
-        self.un_c = self.selection @ self.null_c  # U N_c (12, nv)
+        self.null_c = self._identity - self.jbar_c @ jc  # N_c
+        self.un_c = self.null_c[self._actuated_v]  # U N_c (12, nv)
         a_inv_unct = a_inv @ self.un_c.T
         phi = self.un_c @ a_inv_unct
         self.phi = (phi + phi.T) / 2
         if self.wheels_locked:
             # Braked wheels' torques do nothing: phi* loses their three directions.
-            self.phi_inv, self.phi_rank = psd_pinv(self.phi)
+            self.phi_inv, _ = psd_pinv(self.phi)
         else:
-            self.phi_inv, self.phi_rank = spd_inverse(self.phi), self.n_act
+            self.phi_inv = spd_inverse(self.phi)
         self.unbar_c = a_inv_unct @ self.phi_inv  # (nv, 12)
 
     def velocity_from_actuated(self, qdot_act: np.ndarray) -> np.ndarray:

@@ -37,11 +37,10 @@ from control_core.tasks import PostureTask, Task, TaskState
 
 @dataclass(frozen=True)
 class LevelReport:
-    """One priority level at one tick: task error (dim,), rate (dim,), a_ref (dim,), rank of its level."""
+    """One priority level at one tick: task error (dim,), a_ref (dim,), rank of its level."""
 
     name: str
     error: np.ndarray
-    rate: np.ndarray
     reference: np.ndarray
     rank: int
 
@@ -83,6 +82,7 @@ class WholeBodyController:
         self.cons = constraints
         self.tasks = list(tasks)
         self.limits = np.asarray(torque_limits, dtype=float)
+        self._lower_limits = -self.limits
         self.dt = dt
         self.posture_mode = posture_mode
         self.posture_ke = posture_ke
@@ -106,7 +106,8 @@ class WholeBodyController:
         a_inv_p = dyn.mass_inverse @ cons.bias
         null = self._identity
         levels, reports = [], []
-        for task in self.tasks:
+        last = len(self.tasks) - 1
+        for k, task in enumerate(self.tasks):
             state: TaskState = task.evaluate(dyn)
             jac = state.jacobian
             j_star = jac @ unbar
@@ -124,9 +125,10 @@ class WholeBodyController:
                 lam, rank = psd_pinv(metric, task.singular_threshold, scale)
                 a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
             gain = j_prec.T @ lam  # J*_{k|prec}^T Lambda*_{k|prec} (12, dim)
-            null = null - (phi @ gain) @ j_prec
+            if k < last:  # no level below the last one needs its null space
+                null = null - (phi @ gain) @ j_prec
             levels.append((j_star, c, gain, a_ref, task.yields))
-            reports.append(LevelReport(task.name, state.x - task.goal, xdot, a_ref, rank))
+            reports.append(LevelReport(task.name, state.x - task.goal, a_ref, rank))
         tau, hold = self._torques(levels)
         scale = 1.0
         if self.min_normal_force is not None:
@@ -157,18 +159,21 @@ class WholeBodyController:
         return both[:, 0], both[:, 1]
 
     def normal_forces(self, tau: np.ndarray) -> np.ndarray:
-        """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,).
+        """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,)."""
+        base, k_act = self._normal_force_terms()
+        return base - k_act @ tau
 
-        From A q_ddot + b + J_c^T lambda = U^T tau and J_c q_ddot + Jdot_c qdot = 0:
-        lambda = Jbar_c^T (U^T tau - b) + Lambda_c Jdot_c qdot; the ground pushes along n with -lambda.
-        """
+    def _normal_force_terms(self) -> tuple[np.ndarray, np.ndarray]:
+        """f_n = base - k_act tau: from A q_ddot + b + J_c^T lambda = U^T tau and J_c q_ddot + Jdot_c qdot = 0,
+        lambda = Jbar_c^T (U^T tau - b) + Lambda_c Jdot_c qdot, and the ground pushes along n with -lambda."""
         c = self.cons
         rows = c.NORMAL_ROWS
         k = c.jbar_c[:, rows].T  # (3, nv)
-        return k @ c.dyn.bias - k[:, c.dyn.cm.actuated_v] @ tau - (c.lambda_c @ c.drift)[rows]
+        return k @ c.dyn.bias - (c.lambda_c @ c.drift)[rows], k[:, c.dyn.cm.actuated_v]
 
     def _support_scale(self, hold: np.ndarray, full: np.ndarray) -> float:
-        f_hold, f_full = self.normal_forces(hold), self.normal_forces(full)
+        base, k_act = self._normal_force_terms()
+        f_hold, f_full = base - k_act @ hold, base - k_act @ full
         scale = 1.0
         for fh, ff in zip(f_hold.tolist(), f_full.tolist(), strict=True):
             if ff < self.min_normal_force and fh > ff:
@@ -189,15 +194,15 @@ class WholeBodyController:
         self._prev_phi, self._prev_rank = proj, rank
         return self_motion_acceleration(proj, proj_dot, error, xdot, gains)
 
-    def held(self) -> ControlOutput:
-        """The last valid torque, flagged invalid: for a tick whose inputs could not be used."""
+    def held(self, tau_unsaturated: np.ndarray | None = None, levels: tuple[LevelReport, ...] = ()) -> ControlOutput:
+        """The last valid torque, flagged invalid: for a tick whose inputs (or law) could not be used."""
         held = self._last_tau.copy()
-        return ControlOutput(held, held, np.abs(held) >= self.limits, (), valid=False, support_scale=0.0)
+        unsaturated = held if tau_unsaturated is None else tau_unsaturated
+        return ControlOutput(held, unsaturated, np.abs(held) >= self.limits, levels, valid=False, support_scale=0.0)
 
     def _limit(self, tau: np.ndarray, reports: tuple[LevelReport, ...], scale: float) -> ControlOutput:
         if not math.isfinite(tau.sum()):  # a NaN or an infinity anywhere
-            held = self._last_tau.copy()
-            return ControlOutput(held, tau, np.abs(held) >= self.limits, reports, valid=False, support_scale=0.0)
-        clipped = np.minimum(np.maximum(tau, -self.limits), self.limits)
+            return self.held(tau, reports)
+        clipped = np.minimum(np.maximum(tau, self._lower_limits), self.limits)
         self._last_tau = clipped
         return ControlOutput(clipped, tau, clipped != tau, reports, valid=True, support_scale=scale)

@@ -117,6 +117,8 @@ class ControlCore:
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
         )
+        self._glide = 1.0 - math.exp(-dt / GAIN_TAU_S)  # first-order weight a tick, gains and goal rates
+        self._stopped = False
         self._ramp = 0.0  # 0..1, the upper body's torque ramp
         self._invalid_s = 0.0
         self._held_world_goal = np.zeros(3)
@@ -180,7 +182,6 @@ class ControlCore:
             return
         if self._shaping_s is not None:
             self._shape_arm(hand)
-        smoothing = 1.0 - math.exp(-self.dt / GAIN_TAU_S)
         hand_target = intent.hand_goal
         if hand_target is None:
             hand_target = self._guide_rest if self._hand_mode is HandMode.GUIDE else self._held_world_goal
@@ -194,7 +195,7 @@ class ControlCore:
             limit = speed * self.dt
             goal = target if dist <= limit else task.goal + step * (limit / dist)
             if task is hand:  # the operator's moving goal: its rate is fed forward
-                task.move_goal(goal, self.dt, smoothing)
+                task.move_goal(goal, self.dt, self._glide)
             else:  # COM and posture only glide to fixed targets after enabling
                 task.set_goal(goal)
         self._glide_gains(intent)
@@ -229,7 +230,7 @@ class ControlCore:
         hand.set_goal(current)  # bumpless when it joins
 
     def _glide_gains(self, intent: Intent) -> None:
-        alpha = 1.0 - math.exp(-self.dt / GAIN_TAU_S)
+        alpha = self._glide
         for t, target in (
             (self.com, intent.com_gains),
             (self.guide, intent.hand_gains),
@@ -258,7 +259,10 @@ class ControlCore:
         """Phase 1: the state, and every model term of this tick."""
         intent = self.intents.get()
         self._intent = intent  # one snapshot for the whole tick
-        self.cons.set_wheels_locked(not (intent.base_enabled and not intent.estop and not fb.fault.any()))
+        # A drive fault (latched by the bus master, or a drive in Fault) stops everything
+        # until the operator resets it: brakes and dynamic braking hold the robot.
+        self._stopped = intent.estop or bool(fb.fault.any())
+        self.cons.set_wheels_locked(self._stopped or not intent.base_enabled)
         self._feedback_ok = feedback_is_sane(fb)
         if self._feedback_ok:
             self._last_estimate = self.estimator.update(fb)
@@ -267,9 +271,7 @@ class ControlCore:
     def control(self, fb: BusFeedback, est: EstimatedState) -> tuple[DriveCommand, TickReport]:
         """Phase 2: the drive commands for the estimated state."""
         intent = self._intent
-        # A drive fault (latched by the bus master, or a drive in Fault) stops everything
-        # until the operator resets it: brakes and dynamic braking hold the robot.
-        stopped = intent.estop or bool(fb.fault.any())
+        stopped = self._stopped
         active = intent.upper_body_enabled and not stopped
         self._ramp = min(self._ramp + self.dt / ENABLE_RAMP_S, 1.0) if active else 0.0
         self._apply_intent(intent, active, ramped=self._ramp >= 1.0)

@@ -18,6 +18,7 @@ import numpy as np
 from control_core.dynamics import RobotDynamics
 from control_core.errors import ConfigError
 from control_core.linalg import cross3, skew
+from models.mjcf_builder import ACTUATED_JOINTS, HOME_JOINTS
 
 
 @dataclass(frozen=True)
@@ -194,7 +195,7 @@ class PostureTask(Task):
     # coupling) whose eigenvalues sit just above the rank cut: undamped, they
     # would flicker in and out of the rank with gains of 1e5.
     max_error, singular_threshold = 0.5, 1e-4
-    JOINTS = ("waist", "hip", "arm_j0", "arm_j1", "arm_j2", "arm_j3", "arm_j4", "arm_j5", "arm_j6")
+    JOINTS = ACTUATED_JOINTS[3:]  # waist, hip, arm_j0..6
 
     def __init__(self, goal: np.ndarray, gains: Gains, dyn: RobotDynamics) -> None:
         super().__init__(goal, gains)
@@ -232,5 +233,5 @@ class BaseTask(Task):
         )
 
 
-# The posture of DESIGN.md: zero except the elbow at 90 degrees.
-NOMINAL_POSTURE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, math.pi / 2, 0.0, 0.0, 0.0])
+# The posture of DESIGN.md, the model's home: zero except the elbow at 90 degrees.
+NOMINAL_POSTURE = np.array([HOME_JOINTS.get(j, 0.0) for j in PostureTask.JOINTS])

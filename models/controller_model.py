@@ -15,7 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 from models.errors import ModelError
-from models.mjcf_builder import ACTUATED_JOINTS, WHEEL_JOINTS
+from models.mjcf_builder import ACTUATED_JOINTS, HOME_JOINTS, WHEEL_JOINTS
 from models.parameters import DEFAULT_PARAMETERS, load_parameters
 from models.paths import MJCF_DIR, ROBOT_FILES
 
@@ -69,10 +69,11 @@ class ControllerModel:
         return int(self.model.idx_qs[self.model.getJointId(joint)])
 
     def neutral(self) -> np.ndarray:
-        """Home configuration q (20,): base at the origin on the floor, elbow at 90 degrees."""
+        """Home configuration q (20,): base at the origin on the floor, joints at HOME_JOINTS (the MJCF keyframe)."""
         q = pin.neutral(self.model)
         q[2] = self.wheels[0].radius
-        q[self.q_index("arm_j3")] = np.pi / 2
+        for joint, value in HOME_JOINTS.items():
+            q[self.q_index(joint)] = value
         return q
 
 
