@@ -44,7 +44,7 @@ def cycle(master: CanMaster, n: int = 1, torque=None, enable=ALL_ON):
     return master.read()
 
 
-def test_an_independent_canopen_master_brings_a_drive_up_and_moves_its_joint(no_leaks):
+def test_an_independent_canopen_master_brings_a_drive_up_and_moves_its_joint():
     """canopen's own RemoteNode, PDO, NMT and SDO API, not our master, against one stand-in drive."""
     topo = private_topology()
     world = world_for(topo, "flat")

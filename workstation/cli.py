@@ -61,16 +61,12 @@ def _simulate(args: argparse.Namespace) -> int:
     import contextlib
     import time
 
-    from hw_bridge.recording import BusRecorder
-    from hw_bridge.standin import StandIn, world_for
+    from hw_bridge.standin import world_for
     from hw_bridge.topology import load_topology
+    from workstation.robot_link import standin_on
 
     topology = load_topology(args.topology)
-    world = world_for(topology, args.scene)
-    with contextlib.ExitStack() as stack:
-        if args.record is not None:
-            stack.enter_context(BusRecorder(topology, args.record))
-        standin = stack.enter_context(StandIn(topology, world))
+    with standin_on(topology, world_for(topology, args.scene), args.record) as standin:
         for bus in topology.buses:
             nodes = [f"{j.name}={j.node_id}" for j in topology.joints_on(bus.name)]
             if topology.imu.bus == bus.name:

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 from control_core.backend import Backend
@@ -20,7 +21,7 @@ from hw_bridge.master import CanMaster, Group
 from hw_bridge.recording import BusRecorder
 from hw_bridge.sim_world import SimWorld
 from hw_bridge.standin import StandIn, world_for
-from hw_bridge.topology import load_topology
+from hw_bridge.topology import Topology, load_topology
 
 
 @dataclass(frozen=True)
@@ -30,7 +31,6 @@ class RobotLink:
     backend: Backend
     path: str
     master: CanMaster | None = None
-    standin: StandIn | None = None
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,11 @@ class LinkOptions:
         if self.direct and self.record is not None:
             raise ValueError(f"--record {self.record}: the direct path has no bus to record")
 
+    @cached_property
+    def bus_topology(self) -> Topology:
+        """The topology, loaded and checked once."""
+        return load_topology(self.topology)
+
 
 HEADLESS_FEEDBACK_WAIT_S = 0.5
 BRIDGE = LinkOptions()  # the product path: the sim topology, no recording
@@ -56,7 +61,7 @@ def world_for_link(scene: str, period_s: float, options: LinkOptions = BRIDGE) -
     and with the IMU noise it configures."""
     if options.direct:
         return SimWorld(scene, period_s)
-    topo = load_topology(options.topology)
+    topo = options.bus_topology
     if abs(topo.period_s - period_s) > 1e-12:
         raise ValueError(f"topology {topo.name}: control rate {topo.control_rate_hz} Hz, expected {1 / period_s:g} Hz")
     return world_for(topo, scene)
@@ -68,12 +73,18 @@ def open_link(world: SimWorld, options: LinkOptions = BRIDGE) -> Iterator[RobotL
     if options.direct:
         yield RobotLink(DirectBackend(world), "direct")
         return
-    topo = load_topology(options.topology)
-    with ExitStack() as stack:
-        if options.record is not None:
-            stack.enter_context(BusRecorder(topo, options.record))
-        standin = stack.enter_context(StandIn(topo, world))
+    topo = options.bus_topology
+    with standin_on(topo, world, options.record):
         # Headless runs are not real time: a cycle starved by the machine must not read as a lost drive.
-        master = stack.enter_context(CanMaster(topo, feedback_wait_s=HEADLESS_FEEDBACK_WAIT_S))
-        master.enable(Group.ALL)
-        yield RobotLink(master, f"bridge ({topo.name} topology)", master, standin)
+        with CanMaster(topo, feedback_wait_s=HEADLESS_FEEDBACK_WAIT_S) as master:
+            master.enable(Group.ALL)
+            yield RobotLink(master, f"bridge ({topo.name} topology)", master)
+
+
+@contextmanager
+def standin_on(topology: Topology, world: SimWorld, record: Path | None = None) -> Iterator[StandIn]:
+    """The stand-in drives of `world` on the topology's buses, their traffic recorded to `record` if given."""
+    with ExitStack() as stack:
+        if record is not None:
+            stack.enter_context(BusRecorder(topology, record))
+        yield stack.enter_context(StandIn(topology, world))

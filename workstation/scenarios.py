@@ -9,13 +9,12 @@ controller sees nothing but bus feedback.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -58,13 +57,18 @@ class Recorder:
     """Rows of one run; arrays are built at the end."""
 
     rows: dict[str, list] = field(default_factory=dict)
+    _arrays: dict[str, np.ndarray] | None = field(default=None, repr=False)
 
     def add(self, **values) -> None:
+        self._arrays = None
         for k, v in values.items():
             self.rows.setdefault(k, []).append(np.copy(v))
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.array(v) for k, v in self.rows.items()}
+        """The rows as arrays (built once after the last add: metrics, outputs and report share them)."""
+        if self._arrays is None:
+            self._arrays = {k: np.array(v) for k, v in self.rows.items()}
+        return self._arrays
 
 
 class ScenarioRun:
@@ -265,7 +269,8 @@ def metrics(run: ScenarioRun, name: str) -> dict:
         driven = _phase_mask(t, phases, ("stand",))
     base_on = t >= next((p.start_s for p in phases if p.name in ("base on", "stand")), 0.0)
     com = np.linalg.norm(a["com_error"], axis=1)
-    travel = max(arc_length(run.terrain, run.terrain.ramp_start_x, x) for x in a["qpos"][:, 0])
+    # The arc length grows with x: the farthest point of the run is the travel.
+    travel = arc_length(run.terrain, run.terrain.ramp_start_x, float(a["qpos"][:, 0].max()))
     dt = np.diff(t, prepend=t[0] - PERIOD_S)
     speed = np.linalg.norm(np.gradient(a["qpos"][:, 0:3], t, axis=0), axis=1)
     stats = run.loop.stats()
@@ -363,7 +368,7 @@ def _labelled(link: LinkOptions, label: str) -> LinkOptions:
     """Two runs, two recordings: the run's label goes into the log's name."""
     if link.record is None:
         return link
-    return dataclasses.replace(link, record=link.record.with_name(f"{link.record.stem}-{label}{link.record.suffix}"))
+    return replace(link, record=link.record.with_name(f"{link.record.stem}-{label}{link.record.suffix}"))
 
 
 def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, link: LinkOptions = BRIDGE) -> list[dict]:
@@ -384,8 +389,7 @@ def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, link: 
         runs = [(name, (slope_guide if name == "slope-guide" else slope_goal)(speed, link))]
     results = []
     for label, run in runs:
-        m = metrics(run, label if name != "stand" else "stand")
-        m["scenario"] = label
+        m = metrics(run, label)
         if out is not None:
             folder = out / label if name == "stand" else out
             m["output_dir"] = str(folder)
