@@ -17,14 +17,29 @@ n . v_centre = z . (v_b + w_b x c_i,B): fixed coefficients. Hence
 Jdot_c qdot = 0 too. (tests/test_control_jacobians.py checks the rows against
 the material contact-point velocity by finite differences at random states.)
 
-The projections (A the mass matrix, U (12, nv) the actuated selection):
+The paper's projections (A the mass matrix, U (12, nv) the actuated selection):
   Lambda_c = (J_c A^-1 J_c^T)^-1,  Jbar_c = A^-1 J_c^T Lambda_c,  N_c = I - Jbar_c J_c,
   phi* = U N_c A^-1 (U N_c)^T,  UNbar_c = A^-1 (U N_c)^T phi*^+,
-and the constrained dynamics A qddot + p = (U N_c)^T tau with
-  p = N_c^T (b + g) + J_c^T Lambda_c Jdot_c qdot = N_c^T (b + g).
+and the constrained dynamics A qddot + p = (U N_c)^T tau, p = N_c^T (b + g).
+
+What the 1 kHz path computes instead. The 7 rows of J_c and the 12 of U
+together are square and invertible, so the actuated velocities are a complete
+set of coordinates of the constrained motion: qdot = G qdot_act with
+[J_c; U] G = [0; I]. G is constant, because J_c is, and it is UNbar_c (both
+are the unique right inverse of U that satisfies the constraints). With
+qddot = G qddot_act and G^T J_c^T = 0, the dynamics reduce to
+  M_r qddot_act + G^T (b + g) = tau,  M_r = G^T A G,
+so phi* = M_r^-1, A^-1 p = G phi* G^T (b + g), and the constraint forces are
+what is left of the full dynamics. That needs A, not A^-1, and one 12 x 12
+inverse; `projections()` computes the paper's quantities, and the tests check
+that both agree. With the wheels locked, the 9 upper-body joints are the
+coordinates: G has zero wheel columns and phi* zero wheel rows and columns
+(braked wheels' torques do nothing).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -33,8 +48,33 @@ from control_core.dynamics import RobotDynamics
 from control_core.linalg import cross_rows, psd_pinv, spd_inverse
 
 
+class Projections(NamedTuple):
+    """The paper's constraint projections at one state (eqs. 9-15), for checks off the 1 kHz path.
+
+    lambda_c (rows, rows), jbar_c (nv, rows), null_c (nv, nv), un_c (12, nv), phi (12, 12), unbar_c (nv, 12).
+    """
+
+    lambda_c: np.ndarray
+    jbar_c: np.ndarray
+    null_c: np.ndarray
+    un_c: np.ndarray
+    phi: np.ndarray
+    unbar_c: np.ndarray
+
+
+class _LockState(NamedTuple):
+    """Everything constant for one wheel-lock state."""
+
+    jacobian: np.ndarray  # J_c (rows, nv)
+    drift: np.ndarray  # Jdot_c qdot (rows,): zero
+    unbar: np.ndarray  # G = UNbar_c (nv, 12)
+    free: np.ndarray  # the actuated indices that move (12 or 9)
+    normal_rows: np.ndarray  # rows [2, 4, 6] of (J_c J_c^T)^-1 J_c (3, nv): constraint forces from residuals
+    normal_act: np.ndarray  # their actuated columns (3, 12): how torques enter those forces directly
+
+
 class ConstrainedDynamics:
-    """J_c and the constrained projections of one tick (preallocated)."""
+    """J_c, G and the reduced dynamics of one tick (the robot's constants prebuilt)."""
 
     NORMAL_ROWS = np.array([2, 4, 6])  # the wheels' normal rows in J_c
 
@@ -43,65 +83,86 @@ class ConstrainedDynamics:
         cm = dyn.cm
         nv = dyn.nv
         self.n_act = len(cm.actuated_v)
-        self._actuated_v = cm.actuated_v  # U selects these velocity rows
+        self._actuated_v = np.asarray(cm.actuated_v)  # U selects these velocity rows
         rows = np.zeros((10, nv))
         rows[0, cm.hip_v], rows[0, cm.thorax_v] = 1.0, -1.0
         rows[1:7] = _contact_rows(cm)
         rows[np.arange(7, 10), [w.v_index for w in cm.wheels]] = 1.0  # braked wheels: zero spin
-        rows.setflags(write=False)
-        # J_c and its drift (zero: J_c is constant) with the wheels free and locked.
-        self._terms = {False: (rows[:7], np.zeros(7)), True: (rows, np.zeros(10))}
-        for _, drift in self._terms.values():
-            drift.setflags(write=False)
-        self._identity = np.eye(nv)
-        self.wheels_locked = False
-        self.jacobian, self.drift = self._terms[False]  # J_c (rows, nv), Jdot_c qdot (rows,)
+        self._states = {
+            False: self._lock_state(rows[:7], np.arange(self.n_act)),
+            True: self._lock_state(rows, np.arange(len(cm.wheels), self.n_act)),
+        }
+        self.phi = np.zeros((self.n_act, self.n_act))
+        self.set_wheels_locked(False)
+
+    def _lock_state(self, jc: np.ndarray, free: np.ndarray) -> _LockState:
+        nv = self.dyn.nv
+        selection = np.zeros((len(free), nv))
+        selection[np.arange(len(free)), self._actuated_v[free]] = 1.0
+        square = np.vstack([jc, selection])  # (nv, nv) and invertible: the coordinates are complete
+        unbar = np.zeros((nv, self.n_act))
+        unbar[:, free] = np.linalg.solve(square, np.vstack([np.zeros((len(jc), len(free))), np.eye(len(free))]))
+        left = np.linalg.solve(jc @ jc.T, jc)[self.NORMAL_ROWS]
+        state = _LockState(jc, np.zeros(len(jc)), unbar, free, left, left[:, self._actuated_v])
+        for array in state:
+            array.setflags(write=False)
+        return state
 
     def set_wheels_locked(self, locked: bool) -> None:
         """Braked wheels are three more constraints (their joint velocities are zero)."""
         self.wheels_locked = locked
-        self.jacobian, self.drift = self._terms[locked]
+        self._state = s = self._states[locked]
+        self.jacobian, self.drift, self.unbar_c = s.jacobian, s.drift, s.unbar
 
     @property
     def normal(self) -> np.ndarray:
         """The ground normal (3,): the base z-axis."""
         return self.dyn.base_rotation()[:, 2]
 
-    # -- phase 1 -------------------------------------------------------------
-    def update_configuration(self) -> None:
-        """The projections at the dynamics' configuration."""
-        self._project()
-
-    def _project(self) -> None:
-        a_inv = self.dyn.mass_inverse
-        jc = self.jacobian
-        a_inv_jct = a_inv @ jc.T
-        self.lambda_c = spd_inverse(jc @ a_inv_jct)
-        self.jbar_c = a_inv_jct @ self.lambda_c
-        self.null_c = self._identity - self.jbar_c @ jc  # N_c
-        self.un_c = self.null_c[self._actuated_v]  # U N_c (12, nv)
-        a_inv_unct = a_inv @ self.un_c.T
-        phi = self.un_c @ a_inv_unct
-        self.phi = (phi + phi.T) / 2
-        if self.wheels_locked:
-            # Braked wheels' torques do nothing: phi* loses their three directions.
-            self.phi_inv, _ = psd_pinv(self.phi)
-        else:
-            self.phi_inv = spd_inverse(self.phi)
-        self.unbar_c = a_inv_unct @ self.phi_inv  # (nv, 12)
-
     def velocity_from_actuated(self, qdot_act: np.ndarray) -> np.ndarray:
         """qdot (nv,) consistent with the constraints from the actuated velocities (12,) (eq. 15)."""
         return self.unbar_c @ qdot_act
 
-    # -- phase 2 -------------------------------------------------------------
-    def update_velocity(self) -> None:
-        """The constrained bias p = N_c^T (b + g) at the dynamics' velocity."""
-        self.bias = self.null_c.T @ self.dyn.bias
+    def update(self) -> None:
+        """phi* (12, 12) and the reduced bias acceleration w = phi* G^T (b + g) (12,) at the dynamics' state."""
+        s, dyn = self._state, self.dyn
+        self._mass_unbar = dyn.mass @ s.unbar  # A G (nv, 12)
+        reduced = s.unbar.T @ self._mass_unbar  # M_r, SPD on the free block
+        if self.wheels_locked:
+            free = s.free
+            self.phi = np.zeros_like(reduced)
+            self.phi[free[:, None], free] = spd_inverse(reduced[free[:, None], free])
+        else:
+            self.phi = spd_inverse(reduced)
+        self.bias_acceleration = self.phi @ (s.unbar.T @ dyn.bias)  # qddot_act = phi* tau - w
 
-    def forward_dynamics(self, tau: np.ndarray) -> np.ndarray:
-        """qddot (nv,) of eq. (4) for actuated torques tau (12,): the model-exact integrator's law."""
-        return self.dyn.mass_inverse @ (self.un_c.T @ tau - self.bias)
+    def forward_dynamics(self, tau: np.ndarray, external: np.ndarray | None = None) -> np.ndarray:
+        """qddot (nv,) of eq. (4) for actuated torques tau (12,) and an external generalized force (nv,):
+        the model-exact integrator's law."""
+        g = self.unbar_c
+        drive = tau if external is None else tau + g.T @ external
+        return g @ (self.phi @ drive - self.bias_acceleration)
+
+    def normal_force_terms(self) -> tuple[np.ndarray, np.ndarray]:
+        """Wheel normal forces f = base - k_act tau (3,) N, affine in the torques (12,): base (3,), k_act (3, 12).
+
+        With qddot = G (phi* tau - w), the constraint force J_c^T lambda is the residual
+        U^T tau - (b + g) - A qddot, and the ground pushes along n with -lambda.
+        """
+        s = self._state
+        lag = s.normal_rows @ self._mass_unbar  # (3, 12)
+        return s.normal_rows @ self.dyn.bias - lag @ self.bias_acceleration, s.normal_act - lag @ self.phi
+
+    def projections(self) -> Projections:
+        """The paper's projections at the dynamics' state, computed the paper's way from A^-1."""
+        jc, a_inv = self.jacobian, np.linalg.inv(self.dyn.mass)
+        lambda_c = spd_inverse(jc @ a_inv @ jc.T)
+        jbar_c = a_inv @ jc.T @ lambda_c
+        null_c = np.eye(self.dyn.nv) - jbar_c @ jc
+        un_c = null_c[self._actuated_v]
+        phi = un_c @ a_inv @ un_c.T
+        phi = (phi + phi.T) / 2
+        return Projections(lambda_c, jbar_c, null_c, un_c, phi, a_inv @ un_c.T @ psd_pinv(phi)[0])
 
 
 def _contact_rows(cm) -> np.ndarray:

@@ -5,8 +5,8 @@ torque-space metric phi*:
   J*_{k|prec} = J*_k N*_prec,  Lambda*_{k|prec} = (J*_{k|prec} phi* J*_{k|prec}^T)^+,
   F_k = Lambda*_{k|prec} (a_k^ref + c_k - J*_k phi* tau_prec),  tau_k = J*_{k|prec}^T F_k,
   N*_prec <- N*_prec - Jbar*_{k|prec} J*_{k|prec},  Jbar* = phi* J*_{k|prec}^T Lambda*_{k|prec},
-with c_k = J_k A^-1 p - Jdot_k qdot the exact task bias under the constraints,
-so that xddot_k = J*_k phi* tau - c_k. Lambda* uses the damped, rank-revealing
+with c_k = J_k A^-1 p - Jdot_k qdot = J*_k w - Jdot_k qdot the exact task bias
+under the constraints (w = phi* G^T (b + g), control_core.constraints), so that xddot_k = J*_k phi* tau - c_k. Lambda* uses the damped, rank-revealing
 inverse of control_core.linalg at every level: the posture level is
 rank-deficient by construction (9 coordinates, 7 free directions after COM and
 hand), and any level can near a singularity.
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,8 +35,7 @@ from control_core.posture import PostureGains, PostureMode, self_motion_accelera
 from control_core.tasks import PostureTask, Task, TaskState
 
 
-@dataclass(frozen=True)
-class LevelReport:
+class LevelReport(NamedTuple):
     """One priority level at one tick: task error (dim,), a_ref (dim,), rank of its level."""
 
     name: str
@@ -45,8 +44,7 @@ class LevelReport:
     rank: int
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
     """Torques (12,) N m in actuated order, after saturation at the drives' limits.
 
     tau_unsaturated: (12,) N m, what the law asked for; saturated: (12,) bool.
@@ -103,7 +101,7 @@ class WholeBodyController:
         """Torques for the current (already updated) dynamics and constraints."""
         cons, dyn = self.cons, self.cons.dyn
         phi, unbar = cons.phi, cons.unbar_c
-        a_inv_p = dyn.mass_inverse @ cons.bias
+        w = cons.bias_acceleration
         null = self._identity
         levels, reports = [], []
         last = len(self.tasks) - 1
@@ -111,13 +109,13 @@ class WholeBodyController:
             state: TaskState = task.evaluate(dyn)
             jac = state.jacobian
             j_star = jac @ unbar
-            c = jac @ a_inv_p - state.drift
+            c = j_star @ w - state.drift
             xdot = jac @ dyn.v
             j_prec = j_star @ null
             phi_jt = phi @ j_prec.T
             metric = j_prec @ phi_jt
             # Scale of the task unprojected: trace(J* phi* J*^T), to tell round-off from room.
-            scale = float((j_star @ phi).ravel() @ j_star.ravel())
+            scale = float(np.vdot(j_star @ phi, j_star))
             if self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
                 lam, rank, proj = psd_pinv(metric, task.singular_threshold, scale, with_projector=True)
                 a_ref = self._self_motion_reference(task, state, xdot, proj, rank)
@@ -160,19 +158,11 @@ class WholeBodyController:
 
     def normal_forces(self, tau: np.ndarray) -> np.ndarray:
         """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,)."""
-        base, k_act = self._normal_force_terms()
+        base, k_act = self.cons.normal_force_terms()
         return base - k_act @ tau
 
-    def _normal_force_terms(self) -> tuple[np.ndarray, np.ndarray]:
-        """f_n = base - k_act tau: from A q_ddot + b + J_c^T lambda = U^T tau and J_c q_ddot + Jdot_c qdot = 0,
-        lambda = Jbar_c^T (U^T tau - b) + Lambda_c Jdot_c qdot, and the ground pushes along n with -lambda."""
-        c = self.cons
-        rows = c.NORMAL_ROWS
-        k = c.jbar_c[:, rows].T  # (3, nv)
-        return k @ c.dyn.bias - (c.lambda_c @ c.drift)[rows], k[:, c.dyn.cm.actuated_v]
-
     def _support_scale(self, hold: np.ndarray, full: np.ndarray) -> float:
-        base, k_act = self._normal_force_terms()
+        base, k_act = self.cons.normal_force_terms()
         f_hold, f_full = base - k_act @ hold, base - k_act @ full
         scale = 1.0
         for fh, ff in zip(f_hold.tolist(), f_full.tolist(), strict=True):

@@ -110,6 +110,7 @@ class ControlCore:
         self.world_hand = HandWorldTask(np.zeros(3), intent.hand_gains)
         self.posture = PostureTask(NOMINAL_POSTURE, intent.posture_gains, self.dyn)
         self.base = BaseTask(np.zeros(3), Gains(0.0, intent.base_damping))
+        self._base_gains = self.base.gains  # the base level's target gains (parking changes them)
         self._hand_mode = intent.hand_mode
         self._shaping_s: float | None = 0.0  # time spent shaping the arm; None once the hand task is on
         self._guide_rest = self.nominal_guide_offset  # the guide goal with no operator goal
@@ -143,7 +144,7 @@ class ControlCore:
         return self._parked
 
     def _hand_offset_at_home(self) -> np.ndarray:
-        self.dyn.set_configuration(self.cm.neutral())
+        self.dyn.update(self.cm.neutral(), np.zeros(self.dyn.nv))
         rot = self.dyn.base_rotation()
         return rot.T @ (self.dyn.frame_position(self.cm.hand_frame) - self.dyn.base_position())
 
@@ -196,7 +197,7 @@ class ControlCore:
             goal = target if dist <= limit else task.goal + step * (limit / dist)
             if task is hand:  # the operator's moving goal: its rate is fed forward
                 task.move_goal(goal, self.dt, self._glide)
-            else:  # COM and posture only glide to fixed targets after enabling
+            elif dist > 0.0:  # COM and posture only glide to fixed targets after enabling
                 task.set_goal(goal)
         self._glide_gains(intent)
 
@@ -231,12 +232,15 @@ class ControlCore:
 
     def _glide_gains(self, intent: Intent) -> None:
         alpha = self._glide
+        base = self._base_gains
+        if base.kp != (PARK_KP if self._parked else 0.0) or base.kv != intent.base_damping:
+            base = self._base_gains = Gains(PARK_KP if self._parked else 0.0, intent.base_damping)
         for t, target in (
             (self.com, intent.com_gains),
             (self.guide, intent.hand_gains),
             (self.world_hand, intent.hand_gains),
             (self.posture, intent.posture_gains),
-            (self.base, Gains(PARK_KP if self._parked else 0.0, intent.base_damping)),
+            (self.base, base),
         ):
             g = t.gains
             if g != target:
@@ -299,12 +303,12 @@ class ControlCore:
         return DriveCommand(torque=tau, enable=enable), self._report(fb, est, out, tau, enable)
 
     def _update_parking(self, intent: Intent, active: bool) -> None:
-        v_base, _ = self.dyn.base_velocity()
-        speed = float(np.hypot(v_base[0], v_base[1]))
+        vx, vy, _ = self.dyn.base_velocity()[0].tolist()
+        speed = math.hypot(vx, vy)
         self._still_s = self._still_s + self.dt if speed < PARK_SPEED else 0.0
         # The hand error of the previous tick: evaluating the task again here would
         # repeat work the controller does anyway.
-        led = float(np.linalg.norm(self._last_hand_error)) > UNPARK_HAND_ERROR
+        led = math.sqrt(self._last_hand_error @ self._last_hand_error) > UNPARK_HAND_ERROR
         if self._parked and (speed > UNPARK_SPEED or led or not (active and intent.base_enabled)):
             self._parked = False
         elif not self._parked and active and intent.base_enabled and self._still_s >= PARK_AFTER_S and not led:

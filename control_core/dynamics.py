@@ -1,15 +1,11 @@
 """Kinematics and dynamics of the controller model at one state, computed once per tick.
 
-Two phases, because the estimator needs the constraint terms (positions only)
-to reconstruct the velocity before anything velocity-dependent is computed:
-`set_configuration(q)` then `set_velocity(v)`.
-
+`update(q, v)` runs every Pinocchio pass the tick needs (the estimator needs
+nothing of it to reconstruct the velocity: control_core.constraints).
 All Jacobians are (rows, nv) in Pinocchio's velocity coordinates; frame
 quantities are LOCAL_WORLD_ALIGNED (origin at the point, axes of the world).
 "Drift" means the classical acceleration at zero joint acceleration: J_dot v.
 """
-
-from __future__ import annotations
 
 import math
 from typing import NamedTuple
@@ -43,32 +39,28 @@ class RobotDynamics:
         self._root_frame = self.model.getFrameId("root")
         self.q = pin.neutral(self.model)
         self.v = np.zeros(self.nv)
-        self._lower = np.tril_indices(self.nv, -1)
-        self.mass_inverse = np.zeros((self.nv, self.nv))  # A^-1 (nv, nv); the law needs only the inverse
-        self.bias = np.zeros(self.nv)  # b + g (nv,), N / N m
+        # A (nv, nv) kg / kg m^2 and b + g (nv,) N / N m: views of Pinocchio's data, valid until the next update.
+        self.mass = np.zeros((self.nv, self.nv))
+        self.bias = np.zeros(self.nv)
         # Frame terms are asked for by several tasks and the constraints: computed once a tick.
         self._jacobians: dict[int, np.ndarray] = {}
         self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._heading: Heading | None = None
 
-    # -- phase 1: positions ------------------------------------------------
-    def set_configuration(self, q: np.ndarray) -> None:
-        """Kinematics, Jacobians and A(q)^-1 at q (20,)."""
+    def update(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Kinematics, Jacobians, A, b + g and the drifts at q (nq,), v (nv,)."""
         m, d = self.model, self.data
-        self.q = q
-        self._jacobians: dict[int, np.ndarray] = {}
-        self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.q, self.v = q, v
+        self._jacobians, self._velocities, self._drifts = {}, {}, {}
         self._heading = None
-        pin.computeJointJacobians(m, d, q)
+        # One pass for A (both triangles), b + g, the joint Jacobians, the COM and its Jacobian;
+        # a second-order pass at zero acceleration for the drifts.
+        pin.computeAllTerms(m, d, q, v)
+        pin.forwardKinematics(m, d, q, v, self._zero_a)
         pin.updateFramePlacements(m, d)
-        pin.jacobianCenterOfMass(m, d, False)
-        pin.computeMinverse(m, d, q)
-        # Pinocchio fills the upper triangle only: mirror it.
-        a_inv = d.Minv.copy()
-        a_inv[self._lower] = a_inv.T[self._lower]
-        self.mass_inverse = a_inv
+        pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)
+        self.mass, self.bias = d.M, d.nle
 
     def base_rotation(self) -> np.ndarray:
         """World rotation (3, 3) of the base."""
@@ -97,17 +89,6 @@ class RobotDynamics:
         """(3, nv)."""
         return self.data.Jcom
 
-    # -- phase 2: velocities -----------------------------------------------
-    def set_velocity(self, v: np.ndarray) -> None:
-        """b + g at (q, v), and the drift accelerations of frames and COM."""
-        m, d = self.model, self.data
-        self.v = v
-        self._velocities, self._drifts = {}, {}
-        self._heading = None
-        self.bias = pin.nonLinearEffects(m, d, self.q, v).copy()
-        pin.forwardKinematics(m, d, self.q, v, self._zero_a)
-        pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)
-
     def frame_velocity(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """Linear (3,) and angular (3,) velocity of a frame, world axes (cached per tick)."""
         return self._motion(self._velocities, pin.getFrameVelocity, frame)
@@ -133,31 +114,30 @@ class RobotDynamics:
         return self.data.acom[0]
 
     def heading(self) -> Heading:
-        """The base heading psi = atan2(R10, R00) and its rate terms (cached per tick).
+        """The base heading psi = atan2(R10, R00) and its rate terms (computed once a tick).
 
         With the base x-axis r0 = (a, b, c) and r0_dot = w x r0: psi_dot = g . w,
         g = (-c a, -c b, rho^2) / rho^2, rho^2 = a^2 + b^2; the drift is
         psi_ddot = g_dot . w + g . alpha at zero joint acceleration.
         """
         if self._heading is None:
-            rot = self.base_rotation()
+            # Scalar arithmetic on floats: a handful of numpy calls on 3-vectors would cost more.
+            a, b, c = self.base_rotation()[:, 0].tolist()
             _, w = self.base_velocity()
             _, alpha = self.base_drift()
-            a, b, c = rot[:, 0]
-            wx, wy, wz = w
+            wx, wy, wz = w.tolist()
+            ax, ay, az = alpha.tolist()
             da, db, dc = wy * c - wz * b, wz * a - wx * c, wx * b - wy * a  # w x r0
             rho2 = a * a + b * b
-            drho2 = 2 * (a * da + b * db)
-            g = np.array([-c * a, -c * b, rho2]) / rho2
-            g_dot = np.array(
-                [
-                    -(dc * a + c * da) / rho2 + c * a * drho2 / rho2**2,
-                    -(dc * b + c * db) / rho2 + c * b * drho2 / rho2**2,
-                    0.0,
-                ]
-            )
+            k = 2 * (a * da + b * db) / rho2  # rho2_dot / rho2
+            gx, gy = -c * a / rho2, -c * b / rho2  # g = (gx, gy, 1)
+            gx_dot = -(dc * a + c * da) / rho2 - gx * k
+            gy_dot = -(dc * b + c * db) / rho2 - gy * k
             rho = math.sqrt(rho2)
             self._heading = Heading(
-                np.array([a / rho, b / rho]), g @ self.base_jacobian()[3:], float(g @ w), float(g_dot @ w + g @ alpha)
+                np.array([a / rho, b / rho]),
+                np.array([gx, gy, 1.0]) @ self.base_jacobian()[3:],
+                gx * wx + gy * wy + wz,
+                gx_dot * wx + gy_dot * wy + gx * ax + gy * ay + az,
             )
         return self._heading

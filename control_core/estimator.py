@@ -16,7 +16,7 @@
   base's rocking on its contacts until it tipped, filtered or not.)
 - base position: odometry, the integral of that base velocity.
 The estimator fills the shared RobotDynamics and ConstrainedDynamics for the
-tick (both phases), so the controller reuses everything it computed.
+tick, so the controller reuses everything it computed.
 """
 
 from __future__ import annotations
@@ -56,12 +56,10 @@ class StateEstimator:
         q[3:7] = (x, y, z, w)
         q[self._q_act] = fb.position
         q[self._q_thorax] = q[self._q_hip]
-        self.dyn.set_configuration(q)
-        self.cons.update_configuration()
         v = self.cons.velocity_from_actuated(fb.velocity)
         v[5] = fb.imu_gyro[2]  # yaw rate about the base normal (the IMU is aligned with the base)
-        self.dyn.set_velocity(v)
-        self.cons.update_velocity()
+        self.dyn.update(q, v)
+        self.cons.update()
         # v[0:3] is the base's linear velocity in its own frame.
         self.position = self.position + self.dt * (self.dyn.base_rotation() @ v[0:3])
         return EstimatedState(q=q.copy(), v=v)

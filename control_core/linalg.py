@@ -40,14 +40,17 @@ def psd_pinv(
     with each other.
     """
     s, vecs = np.linalg.eigh(a)
-    s_max = max(float(s[-1]), 1e-300)
-    keep = s > RANK_RTOL * max(s_max, scale)
+    values = s.tolist()  # at most 12 of them: plain floats beat numpy calls here
+    s_max = max(values[-1], 1e-300)
+    cut = RANK_RTOL * max(s_max, scale)
     # s^2 + lam^2 = max(s^2, (t s_max)^2): one maximum instead of the damping term.
-    s_inv = np.where(keep, s / np.maximum(s * s, max((threshold * s_max) ** 2, 1e-300)), 0.0)
+    floor = max((threshold * s_max) ** 2, 1e-300)
+    s_inv = [x / max(x * x, floor) if x > cut else 0.0 for x in values]
+    rank = sum(x > cut for x in values)
     inverse = (vecs * s_inv) @ vecs.T
-    rank = int(np.count_nonzero(keep))
     if with_projector:  # the orthogonal projector onto the kept range, from the same decomposition
-        return inverse, rank, (vecs * keep) @ vecs.T
+        kept = vecs[:, len(values) - rank :]  # eigh sorts ascending: the kept ones are the last
+        return inverse, rank, kept @ kept.T
     return inverse, rank
 
 
@@ -62,8 +65,3 @@ _NEXT, _AFTER = np.array([1, 2, 0]), np.array([2, 0, 1])
 def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (..., 3) arrays, broadcasting (a (3,) with b (k, 3)); 3x faster than np.cross."""
     return a[..., _NEXT] * b[..., _AFTER] - a[..., _AFTER] * b[..., _NEXT]
-
-
-def skew(w: np.ndarray) -> np.ndarray:
-    """[w]x (3, 3), so that skew(w) @ b = w x b."""
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])

@@ -12,17 +12,17 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from control_core.dynamics import RobotDynamics
 from control_core.errors import ConfigError
-from control_core.linalg import cross3, skew
+from control_core.linalg import cross3
 from models.mjcf_builder import ACTUATED_JOINTS, HOME_JOINTS
 
 
-@dataclass(frozen=True)
-class TaskState:
+class TaskState(NamedTuple):
     """A task at one tick. x: (dim,), jacobian: (dim, nv), drift: (dim,) = Jdot qdot."""
 
     x: np.ndarray
@@ -121,22 +121,22 @@ class ComTask(Task):
         support = dyn.cm.support_frame
         d = (dyn.com() - dyn.frame_position(support))[:2]
         j_d = dyn.com_jacobian()[:2] - dyn.frame_jacobian(support)[:2]
-        d_dot = j_d @ dyn.v
         dd_drift = (dyn.com_drift() - dyn.frame_drift(support)[0])[:2]
         heading, j_psi, psi_dot, psi_ddot = dyn.heading()
-        h, h_perp = heading, np.array([-heading[1], heading[0]])
-        x = np.array([h @ d, h_perp @ d])
-        y = np.array([h @ d_dot, h_perp @ d_dot])
+        h0, h1 = heading.tolist()
+        axes = np.array([[h0, h1], [-h1, h0]])  # H^T
+        x0, x1 = (axes @ d).tolist()
+        y0, y1 = (axes @ (j_d @ dyn.v)).tolist()  # H^T d_dot
+        a0, a1 = (axes @ dd_drift).tolist()
         # xdot = H^T d_dot + psi_dot (x2, -x1): the axes turn at the heading rate.
-        turn = np.array([x[1], -x[0]])
-        jacobian = np.array([h, h_perp]) @ j_d + turn[:, None] * j_psi
-        drift = (
-            np.array([h @ dd_drift, h_perp @ dd_drift])
-            + 2 * psi_dot * np.array([y[1], -y[0]])
-            + psi_ddot * turn
-            - psi_dot**2 * x
+        jacobian = axes @ j_d + np.outer((x1, -x0), j_psi)
+        drift = np.array(
+            [
+                a0 + 2 * psi_dot * y1 + psi_ddot * x1 - psi_dot**2 * x0,
+                a1 - 2 * psi_dot * y0 - psi_ddot * x0 - psi_dot**2 * x1,
+            ]
         )
-        return TaskState(x=x, jacobian=jacobian, drift=drift)
+        return TaskState(np.array([x0, x1]), jacobian, drift)
 
 
 class HandWorldTask(Task):
@@ -169,18 +169,20 @@ class HandGuideTask(Task):
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         frame = dyn.cm.hand_frame
-        rot = dyn.base_rotation()
+        rot_t = dyn.base_rotation().T
         r = dyn.frame_position(frame) - dyn.base_position()
-        j_base = dyn.base_jacobian()
-        jacobian = rot.T @ (dyn.frame_jacobian(frame)[:3] - j_base[:3] + skew(r) @ j_base[3:])
+        # x depends on the joints only, so the free-flyer columns of J vanish; the joint columns
+        # of J_base are zero, which leaves R^T J_hand there.
+        jacobian = rot_t @ dyn.frame_jacobian(frame)[:3]
+        jacobian[:, :6] = 0.0
         v_hand, _ = dyn.frame_velocity(frame)
         v_base, w = dyn.base_velocity()
         a_hand, _ = dyn.frame_drift(frame)
         a_base, alpha = dyn.base_drift()
         r_dot = v_hand - v_base
-        relative = r_dot - cross3(w, r)
-        drift = rot.T @ (a_hand - a_base - cross3(alpha, r) - cross3(w, r_dot) - cross3(w, relative))
-        return TaskState(x=rot.T @ r, jacobian=jacobian, drift=drift)
+        # w x r_dot + w x (r_dot - w x r) = w x (2 r_dot - w x r)
+        drift = rot_t @ (a_hand - a_base - cross3(alpha, r) - cross3(w, 2 * r_dot - cross3(w, r)))
+        return TaskState(rot_t @ r, jacobian, drift)
 
 
 class PostureTask(Task):
@@ -205,7 +207,7 @@ class PostureTask(Task):
         self._drift = np.zeros(self.dim)
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        return TaskState(x=dyn.q[self._q_index], jacobian=self._jacobian, drift=self._drift)
+        return TaskState(dyn.q[self._q_index], self._jacobian, self._drift)
 
 
 class BaseTask(Task):
@@ -226,11 +228,11 @@ class BaseTask(Task):
         j_base = dyn.base_jacobian()
         a_lin, _ = dyn.base_drift()
         heading, j_psi, _, psi_ddot = dyn.heading()
-        return TaskState(
-            x=np.array([*dyn.base_position()[:2], np.arctan2(heading[1], heading[0])]),
-            jacobian=np.vstack([j_base[:2], j_psi]),
-            drift=np.array([a_lin[0], a_lin[1], psi_ddot]),
-        )
+        px, py, _ = dyn.base_position().tolist()
+        h0, h1 = heading.tolist()
+        jacobian = np.empty((3, dyn.nv))
+        jacobian[:2], jacobian[2] = j_base[:2], j_psi
+        return TaskState(np.array([px, py, math.atan2(h1, h0)]), jacobian, np.array([a_lin[0], a_lin[1], psi_ddot]))
 
 
 # The posture of DESIGN.md, the model's home: zero except the elbow at 90 degrees.

@@ -29,12 +29,13 @@ class Stack:
 
     def set_state(self, q, qdot_act):
         """q (20,) and actuated velocities (12,); the full qdot follows from the constraints."""
-        self.dyn.set_configuration(q)
-        self.cons.update_configuration()
         v = self.cons.velocity_from_actuated(qdot_act)
-        self.dyn.set_velocity(v)
-        self.cons.update_velocity()
+        self.update(q, v)
         return v
+
+    def update(self, q, v):
+        self.dyn.update(q, v)
+        self.cons.update()
 
 
 def random_standing_state(cm, rng, tilt=0.15):

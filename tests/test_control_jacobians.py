@@ -40,8 +40,7 @@ def make_tasks(dyn):
 
 
 def evaluate_at(dyn, task, q, v):
-    dyn.set_configuration(q)
-    dyn.set_velocity(v)
+    dyn.update(q, v)
     return task.evaluate(dyn)
 
 
@@ -69,10 +68,8 @@ def test_task_jacobian_and_drift_by_finite_differences(dyn, index):
 
 def constraint_at(dyn, q, v):
     cons = ConstrainedDynamics(dyn)
-    dyn.set_configuration(q)
-    cons.update_configuration()
-    dyn.set_velocity(v)
-    cons.update_velocity()
+    dyn.update(q, v)
+    cons.update()
     return cons
 
 

@@ -21,19 +21,51 @@ def states(controller_model):
 
 def test_constraint_identities(controller_model, states):
     s = Stack(controller_model)
-    a_inv = s.dyn.mass_inverse
     for q, qdot_act in states:
         v = s.set_state(q, qdot_act)
         c = s.cons
+        p = c.projections()
+        a_inv = np.linalg.inv(s.dyn.mass)
         assert np.allclose(c.jacobian @ v, 0.0, atol=1e-12), "qdot = UNbar_c qdot_act violates J_c qdot = 0"
         assert np.allclose(c.jacobian @ c.unbar_c, 0.0, atol=1e-12)
-        assert np.allclose(c.un_c @ c.unbar_c, np.eye(12), atol=1e-10), "UNbar_c is not a right inverse of U N_c"
-        assert np.allclose(c.null_c @ c.null_c, c.null_c, atol=1e-12), "N_c is not idempotent"
-        assert np.allclose(c.jacobian @ c.jbar_c, np.eye(7), atol=1e-10)
-        assert np.allclose(c.null_c @ a_inv, a_inv @ c.null_c.T, atol=1e-12), "N_c is not dynamically consistent"
-        assert np.linalg.matrix_rank(c.phi) == 12 and np.linalg.cond(c.phi) < 1e5
+        assert np.allclose(p.un_c @ p.unbar_c, np.eye(12), atol=1e-10), "UNbar_c is not a right inverse of U N_c"
+        assert np.allclose(p.null_c @ p.null_c, p.null_c, atol=1e-12), "N_c is not idempotent"
+        assert np.allclose(c.jacobian @ p.jbar_c, np.eye(7), atol=1e-10)
+        assert np.allclose(p.null_c @ a_inv, a_inv @ p.null_c.T, atol=1e-12), "N_c is not dynamically consistent"
+        assert np.linalg.matrix_rank(p.phi) == 12 and np.linalg.cond(p.phi) < 1e5
         # The actuated part of qdot is the one we started from.
         assert np.allclose(v[controller_model.actuated_v], qdot_act, atol=1e-10)
+
+
+@pytest.mark.parametrize("locked", [False, True], ids=["wheels_free", "wheels_locked"])
+def test_reduced_dynamics_are_the_papers_projections(controller_model, states, locked):
+    """The 1 kHz path's constant G and phi* = (G^T A G)^-1 against eqs. 9-15 computed from A^-1;
+    the reduced bias and the constraint forces against the full constrained dynamics."""
+    s = Stack(controller_model)
+    s.cons.set_wheels_locked(locked)
+    rng = np.random.default_rng(6)
+    for q, qdot_act in states:
+        s.set_state(q, qdot_act)
+        c, p = s.cons, s.cons.projections()
+        scale = np.abs(p.phi).max()
+        assert np.allclose(c.unbar_c, p.unbar_c, atol=1e-9), np.abs(c.unbar_c - p.unbar_c).max()
+        assert np.allclose(c.phi, p.phi, atol=1e-9 * scale), np.abs(c.phi - p.phi).max() / scale
+        a_inv = np.linalg.inv(s.dyn.mass)
+        p_bias = p.null_c.T @ s.dyn.bias  # p = N_c^T (b + g)
+        tau = rng.normal(scale=20.0, size=12)
+        paper_qddot = a_inv @ (p.un_c.T @ tau - p_bias)  # eq. (4)
+        assert np.allclose(c.forward_dynamics(tau), paper_qddot, atol=1e-8)
+        # lambda = Jbar_c^T (U^T tau - b - g); the ground pushes with -lambda on the normal rows.
+        lam = p.jbar_c.T @ (np.eye(s.dyn.nv)[controller_model.actuated_v].T @ tau - s.dyn.bias)
+        assert np.allclose(s.ctrl.normal_forces(tau), -lam[c.NORMAL_ROWS], atol=1e-7)
+
+
+def test_mass_matrix_is_symmetric(controller_model, states):
+    """computeAllTerms fills both triangles of A: the reduced dynamics read it whole."""
+    s = Stack(controller_model)
+    for q, qdot_act in states:
+        s.set_state(q, qdot_act)
+        assert np.array_equal(s.dyn.mass, s.dyn.mass.T)
 
 
 def task_accelerations(stack, tau):

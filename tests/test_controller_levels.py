@@ -73,14 +73,10 @@ def test_higher_tasks_move_a_yielding_base(controller_model):
         s.tasks[1].goal = s.tasks[1].evaluate(s.dyn).x
         pull = np.array([30.0, 0.0, 0.0])
         for _ in range(1000):
-            s.dyn.set_configuration(q)
-            s.cons.update_configuration()
-            s.dyn.set_velocity(v)
-            s.cons.update_velocity()
+            s.update(q, v)
             tau = s.ctrl.compute().tau_unsaturated
             j_hand = s.dyn.frame_jacobian(controller_model.hand_frame)[:3]
-            external = s.cons.null_c.T @ (j_hand.T @ pull)
-            v = v + 1e-3 * (s.cons.forward_dynamics(tau) + s.dyn.mass_inverse @ external)
+            v = v + 1e-3 * s.cons.forward_dynamics(tau, external=j_hand.T @ pull)
             q = pin.integrate(controller_model.model, q, v * 1e-3)
         results[yields] = q[0]
     assert results[True] > 0.05 and results[True] > 4 * abs(results[False]), results

@@ -118,8 +118,7 @@ class ScenarioRun:
 
     def truth_com_error(self) -> np.ndarray:
         d = self.world.data
-        self._truth.set_configuration(self._map.q_to_pin(d.qpos))
-        self._truth.set_velocity(self._map.v_to_pin(d.qpos, d.qvel))
+        self._truth.update(self._map.q_to_pin(d.qpos), self._map.v_to_pin(d.qpos, d.qvel))
         return self._truth_com.evaluate(self._truth).x
 
     def base_travel(self) -> float:
