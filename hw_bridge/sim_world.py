@@ -17,6 +17,7 @@ import numpy as np
 
 import models
 from control_core.backend import BusFeedback
+from control_core.linalg import cross3, cross_rows
 from models.brakes import DriveBrakes
 from models.drive_check import load, wheel_index_of_geoms
 from models.mjcf_builder import ACTUATED_JOINTS
@@ -65,7 +66,7 @@ class SimWorld:
         self._normal_forces = np.zeros(3)
         self.hand_site = self.model.site("hand").id
         self._base_body = self.model.body("base").id
-        self._wheel_bodies = [self.model.body(f"{w}_link").id for w in ACTUATED_JOINTS[:3]]
+        self._wheel_bodies = np.array([self.model.body(f"{w}_link").id for w in ACTUATED_JOINTS[:3]])
         self._wheel_of_geom = wheel_index_of_geoms(self.model)
         self._hip_q = self.model.jnt_qposadr[self.model.joint("hip").id]
         self._thorax_q = self.model.jnt_qposadr[self.model.joint("thorax").id]
@@ -132,7 +133,7 @@ class SimWorld:
         """A world force (3,) N at the hand site, e.g. an operator's grip (held until changed)."""
         body = self.model.site_bodyid[self.hand_site]
         point = self.data.site_xpos[self.hand_site]
-        torque = np.cross(point - self.data.xipos[body], force)
+        torque = cross3(point - self.data.xipos[body], force)
         self.data.xfrc_applied[body, :3] = force
         self.data.xfrc_applied[body, 3:] = torque
 
@@ -161,17 +162,14 @@ class SimWorld:
 
     def wheel_slip(self) -> np.ndarray:
         """Ground-truth slip velocity (3,) m/s of each wheel's contact point along its rolling direction."""
-        base = self.data.xmat[self._base_body].reshape(3, 3)
-        n = base[:, 2]
-        slip = np.zeros(3)
-        vel = np.zeros(6)
+        n = self.data.xmat[self._base_body].reshape(3, 3)[:, 2]
+        axles = self.data.xmat[self._wheel_bodies][:, 2::3]  # each body's z-axis (its spin axis), (3, 3)
+        vel = np.zeros((3, 6))  # per wheel: angular, then linear velocity at the body origin, world axes
         for i, body in enumerate(self._wheel_bodies):
-            mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, body, vel, 0)
-            axle = self.data.xmat[body].reshape(3, 3)[:, 2]
-            u = np.cross(n, axle)
-            u /= np.linalg.norm(u)
-            slip[i] = u @ (vel[3:] + np.cross(vel[:3], -self._wheel_radius * n))
-        return slip
+            mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, body, vel[i], 0)
+        u = cross_rows(n, axles)
+        u /= np.sqrt((u * u).sum(axis=1))[:, None]
+        return (u * (vel[:, 3:] + cross_rows(vel[:, :3], -self._wheel_radius * n))).sum(axis=1)
 
     def biarticular_error(self) -> float:
         """Ground-truth |q_thorax - q_hip| (rad)."""

@@ -130,3 +130,26 @@ def test_brakes_release_when_enabled():
     assert model.dof_damping[dof] == pytest.approx(PARAMS.drives.arm_dynamic_braking_damping)
     brakes.set_all(data, enabled=True)
     assert model.dof_damping[dof] == 0.0
+
+
+def test_wheel_slip_is_the_contact_point_velocity_along_the_rolling_direction():
+    """A base translating at v with wheel i spinning at w_i: slip_i = u_i . v + w_i u_i . (a_i x -r n)."""
+    from hw_bridge.sim_world import SimWorld
+    from models.state_conversion import actuated_addresses
+
+    world = SimWorld("slope8")
+    m, d = world.model, world.data
+    rng = np.random.default_rng(3)
+    dofs = actuated_addresses(m).qvel[:3]
+    for _ in range(3):
+        d.qvel[:] = 0.0
+        v, spin = rng.normal(size=3), rng.normal(size=3)
+        d.qvel[0:3], d.qvel[dofs] = v, spin
+        mujoco.mj_forward(m, d)
+        n = d.xmat[m.body("base").id].reshape(3, 3)[:, 2]
+        expected = []
+        for i, w in enumerate(ACTUATED_JOINTS[:3]):
+            axle = d.xmat[m.body(f"{w}_link").id].reshape(3, 3)[:, 2]
+            u = np.cross(n, axle) / np.linalg.norm(np.cross(n, axle))
+            expected.append(u @ v + spin[i] * (u @ np.cross(axle, -RADIUS * n)))
+        assert np.allclose(world.wheel_slip(), expected, atol=1e-9)
