@@ -111,11 +111,11 @@ class WholeBodyController:
             j_star = jac @ unbar
             c = j_star @ w - state.drift
             xdot = jac @ dyn.v
-            j_prec = j_star @ null
+            j_prec = j_star if k == 0 else j_star @ null
             phi_jt = phi @ j_prec.T
             metric = j_prec @ phi_jt
             # Scale of the task unprojected: trace(J* phi* J*^T), to tell round-off from room.
-            scale = float(np.vdot(j_star @ phi, j_star))
+            scale = float(metric.trace() if k == 0 else np.vdot(j_star @ phi, j_star))
             if self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
                 lam, rank, proj = psd_pinv(metric, task.singular_threshold, scale, with_projector=True)
                 a_ref = self._self_motion_reference(task, state, xdot, proj, rank)
@@ -124,7 +124,7 @@ class WholeBodyController:
                 a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
             gain = j_prec.T @ lam  # J*_{k|prec}^T Lambda*_{k|prec} (12, dim)
             if k < last:  # no level below the last one needs its null space
-                null = null - (phi @ gain) @ j_prec
+                null = null - (phi_jt @ lam) @ j_prec  # N* - Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
             levels.append((j_star, c, gain, a_ref, task.yields))
             reports.append(LevelReport(task.name, state.x - task.goal, a_ref, rank))
         tau, hold = self._torques(levels)

@@ -168,8 +168,8 @@ class ControlCore:
         if switched:
             self.controller.tasks = self._tasks()
             self._start_crossfade()
-            self._held_world_goal = self.world_hand.evaluate(self.dyn).x
-            hand.set_goal(hand.evaluate(self.dyn).x)  # bumpless
+            self._held_world_goal = self.world_hand.coordinate(self.dyn)
+            hand.set_goal(hand.coordinate(self.dyn))  # bumpless
         if not active and self._shaping_s is None:  # the next enable shapes the arm again
             self._shaping_s = 0.0
             self.controller.tasks = self._tasks()
@@ -177,8 +177,8 @@ class ControlCore:
             # While the law is off or ramping in, every goal sits on the current
             # coordinate, so enabling starts from zero error and glides to the targets.
             for task in (self.com, hand, self.posture):
-                task.set_goal(task.evaluate(self.dyn).x)
-            self._held_world_goal = self.world_hand.evaluate(self.dyn).x
+                task.set_goal(task.coordinate(self.dyn))
+            self._held_world_goal = self.world_hand.coordinate(self.dyn)
             self._glide_gains(intent)
             return
         if self._shaping_s is not None:
@@ -204,8 +204,8 @@ class ControlCore:
     def _shape_arm(self, hand: HandGuideTask | HandWorldTask) -> None:
         """While the posture glides to its nominal, the hand goal follows the hand; then the hand task joins."""
         self._shaping_s += self.dt
-        current = hand.evaluate(self.dyn).x
-        self._held_world_goal = self.world_hand.evaluate(self.dyn).x
+        current = hand.coordinate(self.dyn)
+        self._held_world_goal = self.world_hand.coordinate(self.dyn)
         posture = self.posture.evaluate(self.dyn)
         error, rate = posture.x - NOMINAL_POSTURE, posture.jacobian @ self.dyn.v
         if not np.array_equal(self.posture.goal, NOMINAL_POSTURE):
@@ -227,7 +227,7 @@ class ControlCore:
             # nominal and the base crept 3 cm; on the flat, resting the hand short of the home
             # offset tipped slope-guide on the way down).
             near = math.sqrt(error @ error) < POSTURE_SHAPED
-            self._guide_rest = self.nominal_guide_offset if near else self.guide.evaluate(self.dyn).x
+            self._guide_rest = self.nominal_guide_offset if near else self.guide.coordinate(self.dyn)
         hand.set_goal(current)  # bumpless when it joins
 
     def _glide_gains(self, intent: Intent) -> None:
@@ -313,7 +313,7 @@ class ControlCore:
             self._parked = False
         elif not self._parked and active and intent.base_enabled and self._still_s >= PARK_AFTER_S and not led:
             self._parked = True
-            self.base.set_goal(self.base.evaluate(self.dyn).x)
+            self.base.set_goal(self.base.coordinate(self.dyn))
 
     def _hold_base(self, fb: BusFeedback) -> ControlOutput:
         """Upper body off: no whole-body law; an enabled base only damps its wheels."""

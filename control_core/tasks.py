@@ -3,7 +3,8 @@
 A Task has two methods: `evaluate(dyn)` gives its coordinate x, Jacobian J
 (dim, nv) and drift Jdot qdot at the dynamics' state, and
 `reference(state, xdot)` gives the acceleration it wants (a PD law on its
-goal). The controller only sees TaskState, so adding a task (an orientation, a
+goal). `coordinate(dyn)` is x alone, for whoever needs no more (goals set
+bumplessly, ground-truth metrics). The controller only sees TaskState, so adding a task (an orientation, a
 joint limit) does not touch it.
 """
 
@@ -93,6 +94,10 @@ class Task(ABC):
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         """x, J and Jdot qdot at the dynamics' (q, v)."""
 
+    def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        """x (dim,) alone, a new array; tasks whose J or drift cost more than x compute it directly."""
+        return self.evaluate(dyn).x.copy()
+
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
         """Desired acceleration (dim,): a_ref = -kp clip(x - goal) - kv (xdot - goal_velocity)."""
         error = np.minimum(np.maximum(state.x - self.goal, -self.max_error), self.max_error)
@@ -137,6 +142,13 @@ class ComTask(Task):
             ]
         )
         return TaskState(np.array([x0, x1]), jacobian, drift)
+
+    def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        d0, d1 = (dyn.com() - dyn.frame_position(dyn.cm.support_frame))[:2].tolist()
+        a, b, _ = dyn.base_rotation()[:, 0].tolist()
+        rho = math.hypot(a, b)
+        h0, h1 = a / rho, b / rho
+        return np.array([h0 * d0 + h1 * d1, h0 * d1 - h1 * d0])
 
 
 class HandWorldTask(Task):
@@ -183,6 +195,9 @@ class HandGuideTask(Task):
         # w x r_dot + w x (r_dot - w x r) = w x (2 r_dot - w x r)
         drift = rot_t @ (a_hand - a_base - cross3(alpha, r) - cross3(w, 2 * r_dot - cross3(w, r)))
         return TaskState(rot_t @ r, jacobian, drift)
+
+    def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        return dyn.base_rotation().T @ (dyn.frame_position(dyn.cm.hand_frame) - dyn.base_position())
 
 
 class PostureTask(Task):

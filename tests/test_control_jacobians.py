@@ -133,3 +133,13 @@ def test_constraint_rows_are_constant_and_their_drift_is_zero(dyn):
         plus = world_contact_rows(dyn, pin.integrate(model, q, v * EPS)) @ v
         minus = world_contact_rows(dyn, pin.integrate(model, q, -v * EPS)) @ v
         assert np.allclose(cons.drift, 0.0) and np.allclose((plus - minus) / (2 * EPS), 0.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("index", range(5), ids=["com", "hand_world", "hand_guide", "posture", "base"])
+def test_coordinate_is_the_evaluated_coordinate(dyn, index):
+    task = make_tasks(dyn)[index]
+    rng = np.random.default_rng(30 + index)
+    for _ in range(5):
+        q, v = random_state(dyn.cm, rng)
+        x = evaluate_at(dyn, task, q, v).x
+        assert np.allclose(task.coordinate(dyn), x, atol=1e-12)

@@ -119,7 +119,7 @@ class ScenarioRun:
     def truth_com_error(self) -> np.ndarray:
         d = self.world.data
         self._truth.update(self._map.q_to_pin(d.qpos), self._map.v_to_pin(d.qpos, d.qvel))
-        return self._truth_com.evaluate(self._truth).x
+        return self._truth_com.coordinate(self._truth)
 
     def base_travel(self) -> float:
         """Distance (m) along the ground from the ramp's foot to the base (0 before it)."""
