@@ -18,8 +18,8 @@ operator's Intent into drive commands without jumps:
   torque; if that lasts FAULT_HOLD_S, every drive is disabled;
 - a drive fault in the feedback (a latched EMCY, lost feedback) disables every
   drive, like an e-stop, for as long as it is reported;
-- while the law drives a free base in guide mode, the operator's force on the
-  hand is estimated (control_core.hand_force) and put into the model of the tick.
+- while the law drives a free base, the operator's force on the hand is
+  estimated (control_core.hand_force) and put into the model of the tick.
 """
 
 from __future__ import annotations
@@ -171,13 +171,7 @@ class ControlCore:
     def _tasks(self) -> list:
         if self._shaping_s is not None:
             return [self.com, self.posture, self.base]  # the arm is being shaped: no hand task yet
-        if self._hand_mode is HandMode.GUIDE:
-            # An operator's pull on the hand turns the base unless its heading ranks above the
-            # posture (seen: 90 degrees over slope-guide with the heading below it).
-            return [self.com, self.guide, self.base, self.posture]
-        # No pull to resist in goal mode, and the base above the posture tipped slope-goal at
-        # the goal's first motion (seen): the posture keeps its rank.
-        return [self.com, self.world_hand, self.posture, self.base]
+        return [self.com, self._hand_task(), self.base, self.posture]
 
     # -- intent to task settings ----------------------------------------------
     def _apply_intent(self, intent: Intent, active: bool, ramped: bool) -> None:
@@ -300,14 +294,8 @@ class ControlCore:
         if intent.hand_force_feedforward is not self._force_feedforward:
             self._force_feedforward = intent.hand_force_feedforward
             self._start_crossfade()  # the model changes: blend the torque over
-        # Only in guide mode does the operator hold the hand; in goal mode the estimate would be the
-        # model's errors read as a hand force (seen on slope-goal: COM error max 19 -> 33 mm).
         observing = (
-            intent.hand_force_feedforward
-            and intent.hand_mode is HandMode.GUIDE
-            and intent.upper_body_enabled
-            and intent.base_enabled
-            and not self._stopped
+            intent.hand_force_feedforward and intent.upper_body_enabled and not self._stopped and intent.base_enabled
         )
         if not observing:
             self.hand_force.reset()

@@ -32,7 +32,7 @@ class Intent:
     hand_goal: (3,) m; in GUIDE mode the hand's position relative to the base in
     base axes, in GOAL mode its position in the world; None holds the hand where
     it is when the mode is entered. Gains per task; enable flags per drive group.
-    hand_force_feedforward: in guide mode, the law models the estimated pull on the hand (control_core.hand_force).
+    hand_force_feedforward: the law models the estimated pull on the hand (control_core.hand_force).
     estop: every drive disabled (brakes on) until cleared.
     """
 
