@@ -6,10 +6,7 @@ torque-space metric phi*:
   F_k = Lambda*_{k|prec} (a_k^ref + c_k - J*_k phi* tau_prec),  tau_k = J*_{k|prec}^T F_k,
   N*_prec <- N*_prec - Jbar*_{k|prec} J*_{k|prec},  Jbar* = phi* J*_{k|prec}^T Lambda*_{k|prec},
 with c_k = J_k A^-1 p - Jdot_k qdot = J*_k w - Jdot_k qdot the exact task bias
-under the constraints (w = phi* G^T (b + g), control_core.constraints), so that
-xddot_k = J*_k phi* tau - c_k; a known external force (the operator's pull,
-control_core.hand_force) adds its acceleration to the model: c_k loses
-J*_k phi* G^T f. Lambda* uses the damped, rank-revealing
+under the constraints (w = phi* G^T (b + g), control_core.constraints), so that xddot_k = J*_k phi* tau - c_k. Lambda* uses the damped, rank-revealing
 inverse of control_core.linalg at every level: the posture level is
 rank-deficient by construction (9 coordinates, 7 free directions after COM and
 hand), and any level can near a singularity.
@@ -104,7 +101,7 @@ class WholeBodyController:
         """Torques for the current (already updated) dynamics and constraints."""
         cons, dyn = self.cons, self.cons.dyn
         phi, unbar = cons.phi, cons.unbar_c
-        w, external = cons.bias_acceleration, cons.external_acceleration
+        w = cons.bias_acceleration
         null = self._identity
         levels, reports = [], []
         last = len(self.tasks) - 1
@@ -113,7 +110,6 @@ class WholeBodyController:
             jac = state.jacobian
             j_star = jac @ unbar
             c = j_star @ w - state.drift
-            c_external = c - j_star @ external  # the same with the known external force
             xdot = jac @ dyn.v
             j_prec = j_star if k == 0 else j_star @ null
             phi_jt = phi @ j_prec.T
@@ -129,7 +125,7 @@ class WholeBodyController:
             gain = j_prec.T @ lam  # J*_{k|prec}^T Lambda*_{k|prec} (12, dim)
             if k < last:  # no level below the last one needs its null space
                 null = null - (phi_jt @ lam) @ j_prec  # N* - Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
-            levels.append((j_star, c, c_external, gain, a_ref, task.yields))
+            levels.append((j_star, c, gain, a_ref, task.yields))
             reports.append(LevelReport(task.name, state.x - task.goal, a_ref, rank))
         tau, hold = self._torques(levels)
         scale = 1.0
@@ -144,24 +140,21 @@ class WholeBodyController:
     def _torques(self, levels: list) -> tuple[np.ndarray, np.ndarray]:
         """The law's torque (12,) and the hold torque (12,): the same with every reference zero.
 
-        Three columns are carried in one (12, 3) array: the torque, the hold torque, and the hold
-        torque the law would give without the known external force. A yielding level cancels only
-        that last part of the higher levels' torque (so gravity and the other biases are
-        compensated once), not the part their references add, nor the external force's effect,
-        its own or through the higher levels' compensation of it: the higher tasks, and an
-        operator's pull, may move it.
+        Both are carried as the two columns of one (12, 2) array. A yielding
+        level cancels only the hold part of the higher levels' torque (so
+        gravity and the other biases are compensated once), not the part their
+        references add: the higher tasks may move it.
         """
         phi = self.cons.phi
-        cols = np.zeros((self.cons.n_act, 3))  # columns: tau, hold, hold without the external force
-        for j_star, c, c_external, gain, a_ref, yields in levels:
-            effect = j_star @ (phi @ cols)  # what the higher levels do to this task (dim, 3)
-            rhs = np.column_stack((c_external, c_external, c)) - effect
-            if yields is False:
-                rhs[:, 0] += a_ref
-            else:  # True, or per coordinate
-                rhs[:, 0] = np.where(yields, c + a_ref - effect[:, 2], rhs[:, 0] + a_ref)
-            cols = cols + gain @ rhs
-        return cols[:, 0], cols[:, 1]
+        both = np.zeros((self.cons.n_act, 2))  # columns: tau, hold
+        for j_star, c, gain, a_ref, yields in levels:
+            effect = j_star @ (phi @ both)  # what the higher levels do to this task (dim, 2)
+            rhs = c[:, None] - effect
+            rhs[:, 0] += a_ref
+            if yields:
+                rhs[:, 0] += effect[:, 0] - effect[:, 1]
+            both = both + gain @ rhs
+        return both[:, 0], both[:, 1]
 
     def normal_forces(self, tau: np.ndarray) -> np.ndarray:
         """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,)."""

@@ -17,9 +17,7 @@ operator's Intent into drive commands without jumps:
 - a non-finite law, or a cycle of non-finite feedback, holds the previous
   torque; if that lasts FAULT_HOLD_S, every drive is disabled;
 - a drive fault in the feedback (a latched EMCY, lost feedback) disables every
-  drive, like an e-stop, for as long as it is reported;
-- while the law drives a free base, the operator's force on the hand is
-  estimated (control_core.hand_force) and put into the model of the tick.
+  drive, like an e-stop, for as long as it is reported.
 """
 
 from __future__ import annotations
@@ -34,7 +32,6 @@ from control_core.constraints import ConstrainedDynamics
 from control_core.controller import ControlOutput, WholeBodyController
 from control_core.dynamics import RobotDynamics
 from control_core.estimator import EstimatedState, StateEstimator
-from control_core.hand_force import HandForceObserver
 from control_core.intent import HandMode, Intent, IntentBox
 from control_core.tasks import NOMINAL_POSTURE, BaseTask, ComTask, Gains, HandGuideTask, HandWorldTask, PostureTask
 from models.controller_model import ControllerModel
@@ -64,9 +61,6 @@ PARK_KP = 4.0  # 1/s^2
 UNPARK_HAND_ERROR = 0.03  # m
 CROSSFADE_S = 0.1  # s, blend from the old law's torque after a change of hand or posture mode
 GAIN_TAU_S = 0.05
-# The hand-force estimate's low-pass (control_core.hand_force): slow enough to leave the roller
-# bumps (7-16 Hz at walking speed) out, fast enough for an operator's pull.
-HAND_FORCE_CUTOFF_HZ = 5.0
 FAULT_HOLD_S = 0.05
 UPPER = slice(3, 12)  # waist, hip, arm in actuated order
 # What a tick reports for a level that did not run (read-only: shared by every report).
@@ -74,13 +68,6 @@ _NO_COM, _NO_HAND, _NO_POSTURE = (np.full(n, np.nan) for n in (2, 3, 9))
 for _unset in (_NO_COM, _NO_HAND, _NO_POSTURE):
     _unset.setflags(write=False)
 WHEELS = slice(0, 3)
-
-
-def _glided(gains: Gains, target: Gains, alpha: float) -> Gains:
-    """One first-order step of weight alpha from gains toward target."""
-    if gains == target:
-        return gains
-    return Gains(gains.kp + alpha * (target.kp - gains.kp), gains.kv + alpha * (target.kv - gains.kv))
 
 
 def feedback_is_sane(fb: BusFeedback) -> bool:
@@ -94,8 +81,7 @@ def feedback_is_sane(fb: BusFeedback) -> bool:
 class TickReport:
     """What one tick did. q (20,), v (19,): estimate; tau (12,) N m: commanded;
     saturated (12,) bool; com_error (2,) m; hand_error (3,) m; posture_error (9,) rad;
-    enable (12,) bool; valid: the law gave finite torques; hand_force (3,) N: the estimated
-    pull on the hand, world axes (zero while not estimated)."""
+    enable (12,) bool; valid: the law gave finite torques."""
 
     time_s: float
     q: np.ndarray
@@ -107,7 +93,6 @@ class TickReport:
     posture_error: np.ndarray
     enable: np.ndarray
     valid: bool
-    hand_force: np.ndarray
 
 
 class ControlCore:
@@ -118,14 +103,13 @@ class ControlCore:
         self.dyn = RobotDynamics(cm)
         self.cons = ConstrainedDynamics(self.dyn)
         self.estimator = StateEstimator(self.cons, dt, start_position)
-        self.hand_force = HandForceObserver(self.cons, dt, HAND_FORCE_CUTOFF_HZ)
         intent = intents.get()
         self.nominal_guide_offset = self._hand_offset_at_home()
         self.com = ComTask(np.zeros(2), intent.com_gains)
         self.guide = HandGuideTask(self.nominal_guide_offset, intent.hand_gains)
         self.world_hand = HandWorldTask(np.zeros(3), intent.hand_gains)
         self.posture = PostureTask(NOMINAL_POSTURE, intent.posture_gains, self.dyn)
-        self.base = BaseTask(np.zeros(3), Gains(0.0, intent.base_damping), intent.heading_gains)
+        self.base = BaseTask(np.zeros(3), Gains(0.0, intent.base_damping))
         self._base_gains = self.base.gains  # the base level's target gains (parking changes them)
         self._hand_mode = intent.hand_mode
         self._shaping_s: float | None = 0.0  # time spent shaping the arm; None once the hand task is on
@@ -140,7 +124,6 @@ class ControlCore:
         self._invalid_s = 0.0
         self._held_world_goal = np.zeros(3)
         self._intent = intent
-        self._force_feedforward = intent.hand_force_feedforward
         self._feedback_ok = True
         self._last_tau = np.zeros(12)
         self._fade_from = np.zeros(12)
@@ -171,7 +154,7 @@ class ControlCore:
     def _tasks(self) -> list:
         if self._shaping_s is not None:
             return [self.com, self.posture, self.base]  # the arm is being shaped: no hand task yet
-        return [self.com, self._hand_task(), self.base, self.posture]
+        return [self.com, self._hand_task(), self.posture, self.base]
 
     # -- intent to task settings ----------------------------------------------
     def _apply_intent(self, intent: Intent, active: bool, ramped: bool) -> None:
@@ -259,8 +242,9 @@ class ControlCore:
             (self.posture, intent.posture_gains),
             (self.base, base),
         ):
-            t.gains = _glided(t.gains, target, alpha)
-        self.base.heading_gains = _glided(self.base.heading_gains, intent.heading_gains, alpha)
+            g = t.gains
+            if g != target:
+                t.gains = Gains(g.kp + alpha * (target.kp - g.kp), g.kv + alpha * (target.kv - g.kv))
         if intent.posture_mode is not self.controller.posture_mode:
             self.controller.posture_mode = intent.posture_mode
             self._start_crossfade()
@@ -286,22 +270,7 @@ class ControlCore:
         self._feedback_ok = feedback_is_sane(fb)
         if self._feedback_ok:
             self._last_estimate = self.estimator.update(fb)
-            self._observe_hand_force(fb, intent)
         return self._last_estimate
-
-    def _observe_hand_force(self, fb: BusFeedback, intent: Intent) -> None:
-        """The operator's pull, estimated while the whole-body law drives a free base, into this tick's model."""
-        if intent.hand_force_feedforward is not self._force_feedforward:
-            self._force_feedforward = intent.hand_force_feedforward
-            self._start_crossfade()  # the model changes: blend the torque over
-        observing = (
-            intent.hand_force_feedforward and intent.upper_body_enabled and not self._stopped and intent.base_enabled
-        )
-        if not observing:
-            self.hand_force.reset()
-            return
-        force = self.hand_force.update(fb.velocity, fb.torque)
-        self.cons.set_external(self.dyn.frame_jacobian(self.cm.hand_frame)[:3].T @ force)
 
     def control(self, fb: BusFeedback, est: EstimatedState) -> tuple[DriveCommand, TickReport]:
         """Phase 2: the drive commands for the estimated state."""
@@ -345,9 +314,6 @@ class ControlCore:
         elif not self._parked and active and intent.base_enabled and self._still_s >= PARK_AFTER_S and not led:
             self._parked = True
             self.base.set_goal(self.base.coordinate(self.dyn))
-        if not (active and intent.base_enabled and self._ramp >= 1.0):
-            # The heading is held from where the law takes the base over.
-            self.base.set_goal(self.base.coordinate(self.dyn))
 
     def _hold_base(self, fb: BusFeedback) -> ControlOutput:
         """Upper body off: no whole-body law; an enabled base only damps its wheels."""
@@ -373,5 +339,4 @@ class ControlCore:
             posture_error=levels.get("posture", _NO_POSTURE),
             enable=enable,
             valid=out.valid,
-            hand_force=self.hand_force.force,
         )

@@ -53,15 +53,14 @@ class Task(ABC):
     its inverse is damped (control_core.linalg.psd_pinv).
     yields: False (the strict hierarchy) makes the level cancel whatever the
     higher levels' torques do to its coordinate; True makes it an impedance that
-    adds its own force and lets the higher levels move it; a (dim,) bool array
-    says it per coordinate.
+    adds its own force and lets the higher levels move it.
     """
 
     name: str
     dim: int
     max_error: float = np.inf
     singular_threshold: float = 0.0
-    yields: bool | np.ndarray = False
+    yields: bool = False
 
     def __init__(self, goal: np.ndarray, gains: Gains) -> None:
         self.goal = self._checked_goal(goal)
@@ -229,29 +228,16 @@ class PostureTask(Task):
 class BaseTask(Task):
     """The base on the floor: world x, y of its origin (m) and its heading psi (rad), (3,).
 
-    The translation has `gains` (kp = 0: it only damps what the other tasks
-    leave free) and yields: as a strict level it would cancel the push that the
-    hand task's reaction, or an operator's pull, gives the base, and the base
-    would not follow the hand. The heading has `heading_gains` and is strict:
-    it holds its goal (the short way round) against the pull's moment, which
-    would otherwise turn the robot (seen: 90 degrees over slope-guide, with the
-    arm pulled off the base's centre line).
+    With kp = 0 it only damps what the other tasks leave free: in guide mode the
+    base can translate and turn under a fixed upper body without changing the
+    COM, hand or posture coordinates. It yields: as a strict level it would
+    cancel the push that the hand task's reaction gives the base, and the base
+    would not follow the hand. (psi is not wrapped: use kp = 0, or goals near
+    the current heading.)
     """
 
     name, dim = "base", 3
-    singular_threshold = 1e-4
-    yields = np.array([True, True, False])
-
-    def __init__(self, goal: np.ndarray, gains: Gains, heading_gains: Gains | None = None) -> None:
-        super().__init__(goal, gains)
-        self.heading_gains = Gains(0.0, 0.0) if heading_gains is None else heading_gains
-
-    def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
-        ex, ey, epsi = (state.x - self.goal).tolist()
-        vx, vy, vpsi = (xdot - self.goal_velocity).tolist()
-        g, h = self.gains, self.heading_gains
-        epsi = math.remainder(epsi, math.tau)
-        return np.array([-g.kp * ex - g.kv * vx, -g.kp * ey - g.kv * vy, -h.kp * epsi - h.kv * vpsi])
+    singular_threshold, yields = 1e-4, True
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         j_base = dyn.base_jacobian()
