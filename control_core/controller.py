@@ -6,7 +6,8 @@ torque-space metric phi*:
   F_k = Lambda*_{k|prec} (a_k^ref + c_k - J*_k phi* tau_prec),  tau_k = J*_{k|prec}^T F_k,
   N*_prec <- N*_prec - Jbar*_{k|prec} J*_{k|prec},  Jbar* = phi* J*_{k|prec}^T Lambda*_{k|prec},
 with c_k = J_k A^-1 p - Jdot_k qdot = J*_k w - Jdot_k qdot the exact task bias
-under the constraints (w = phi* G^T (b + g), control_core.constraints), so that xddot_k = J*_k phi* tau - c_k. Lambda* uses the damped, rank-revealing
+under the constraints (w = phi* G^T (b + g), control_core.constraints), so that
+xddot_k = J*_k phi* tau - c_k. Lambda* uses the damped, rank-revealing
 inverse of control_core.linalg at every level: the posture level is
 rank-deficient by construction (9 coordinates, 7 free directions after COM and
 hand), and any level can near a singularity.
