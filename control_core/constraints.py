@@ -93,6 +93,9 @@ class ConstrainedDynamics:
             True: self._lock_state(rows, np.arange(len(cm.wheels), self.n_act)),
         }
         self.phi = np.zeros((self.n_act, self.n_act))
+        self._no_external = np.zeros(self.n_act)
+        self._no_external.setflags(write=False)
+        self.external, self.external_acceleration = None, self._no_external
         self.set_wheels_locked(False)
 
     def _lock_state(self, jc: np.ndarray, free: np.ndarray) -> _LockState:
@@ -124,34 +127,49 @@ class ConstrainedDynamics:
         return self.unbar_c @ qdot_act
 
     def update(self) -> None:
-        """phi* (12, 12) and the reduced bias acceleration w = phi* G^T (b + g) (12,) at the dynamics' state."""
+        """M_r, phi* (12, 12) and the reduced bias acceleration w = phi* G^T (b + g) (12,) at the dynamics' state.
+
+        Any external force set before is dropped (set_external after this, each tick)."""
         s, dyn = self._state, self.dyn
         self._mass_unbar = dyn.mass @ s.unbar  # A G (nv, 12)
-        reduced = s.unbar.T @ self._mass_unbar  # M_r, SPD on the free block
+        self.reduced_mass = reduced = s.unbar.T @ self._mass_unbar  # M_r, SPD on the free block
         if self.wheels_locked:
             free = s.free
             self.phi = np.zeros_like(reduced)
             self.phi[free[:, None], free] = spd_inverse(reduced[free[:, None], free])
         else:
             self.phi = spd_inverse(reduced)
-        self.bias_acceleration = self.phi @ (s.unbar.T @ dyn.bias)  # qddot_act = phi* tau - w
+        self.reduced_bias = s.unbar.T @ dyn.bias  # G^T (b + g) (12,)
+        self.bias_acceleration = self.phi @ self.reduced_bias  # qddot_act = phi* tau - w
+        self.external = None
+        self.external_acceleration = self._no_external
+
+    def set_external(self, generalized_force: np.ndarray) -> None:
+        """A known external generalized force (nv,) N / N m this tick (e.g. J_hand^T F): its acceleration
+        phi* G^T f (12,) is what it adds to qddot_act."""
+        self.external = generalized_force
+        self.external_acceleration = self.phi @ (self.unbar_c.T @ generalized_force)
 
     def forward_dynamics(self, tau: np.ndarray, external: np.ndarray | None = None) -> np.ndarray:
-        """qddot (nv,) of eq. (4) for actuated torques tau (12,) and an external generalized force (nv,):
-        the model-exact integrator's law."""
+        """qddot (nv,) of eq. (4) for actuated torques tau (12,), the external force set this tick and a
+        further external generalized force (nv,): the model-exact integrator's law."""
         g = self.unbar_c
         drive = tau if external is None else tau + g.T @ external
-        return g @ (self.phi @ drive - self.bias_acceleration)
+        return g @ (self.phi @ drive - self.bias_acceleration + self.external_acceleration)
 
     def normal_force_terms(self) -> tuple[np.ndarray, np.ndarray]:
         """Wheel normal forces f = base - k_act tau (3,) N, affine in the torques (12,): base (3,), k_act (3, 12).
 
-        With qddot = G (phi* tau - w), the constraint force J_c^T lambda is the residual
-        U^T tau - (b + g) - A qddot, and the ground pushes along n with -lambda.
+        With qddot = G (phi* tau - w + phi* G^T f) under an external force f, the constraint force
+        J_c^T lambda is the residual U^T tau + f - (b + g) - A qddot, and the ground pushes along n
+        with -lambda.
         """
         s = self._state
         lag = s.normal_rows @ self._mass_unbar  # (3, 12)
-        return s.normal_rows @ self.dyn.bias - lag @ self.bias_acceleration, s.normal_act - lag @ self.phi
+        base = s.normal_rows @ self.dyn.bias - lag @ (self.bias_acceleration - self.external_acceleration)
+        if self.external is not None:
+            base = base - s.normal_rows @ self.external
+        return base, s.normal_act - lag @ self.phi
 
     def projections(self) -> Projections:
         """The paper's projections at the dynamics' state, computed the paper's way from A^-1."""

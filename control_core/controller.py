@@ -7,7 +7,9 @@ torque-space metric phi*:
   N*_prec <- N*_prec - Jbar*_{k|prec} J*_{k|prec},  Jbar* = phi* J*_{k|prec}^T Lambda*_{k|prec},
 with c_k = J_k A^-1 p - Jdot_k qdot = J*_k w - Jdot_k qdot the exact task bias
 under the constraints (w = phi* G^T (b + g), control_core.constraints), so that
-xddot_k = J*_k phi* tau - c_k. Lambda* uses the damped, rank-revealing
+xddot_k = J*_k phi* tau - c_k; a known external force (the operator's pull,
+control_core.hand_force) adds its acceleration to the model: c_k loses
+J*_k phi* G^T f. Lambda* uses the damped, rank-revealing
 inverse of control_core.linalg at every level: the posture level is
 rank-deficient by construction (9 coordinates, 7 free directions after COM and
 hand), and any level can near a singularity.
@@ -89,6 +91,8 @@ class WholeBodyController:
         self.min_normal_force = min_normal_force
         PostureGains(1.0, 1.0, posture_ke)  # validate ke once, here
         self._prev_phi: np.ndarray | None = None
+        # The smallest wheel load (N) the model predicts under the last torque (support guard on).
+        self.least_wheel_load = math.inf
         self._prev_rank = -1
         self._last_tau = np.zeros(len(self.limits))
         self._identity = np.eye(constraints.n_act)
@@ -97,12 +101,13 @@ class WholeBodyController:
         """Forget the time history (Phi_dot) and the held torque, e.g. after re-enabling."""
         self._prev_phi, self._prev_rank = None, -1
         self._last_tau[:] = 0.0
+        self.least_wheel_load = math.inf
 
     def compute(self) -> ControlOutput:
         """Torques for the current (already updated) dynamics and constraints."""
         cons, dyn = self.cons, self.cons.dyn
         phi, unbar = cons.phi, cons.unbar_c
-        w = cons.bias_acceleration
+        w, external = cons.bias_acceleration, cons.external_acceleration
         null = self._identity
         levels, reports = [], []
         last = len(self.tasks) - 1
@@ -111,6 +116,7 @@ class WholeBodyController:
             jac = state.jacobian
             j_star = jac @ unbar
             c = j_star @ w - state.drift
+            c_external = c - j_star @ external  # the same with the known external force
             xdot = jac @ dyn.v
             j_prec = j_star if k == 0 else j_star @ null
             phi_jt = phi @ j_prec.T
@@ -126,7 +132,7 @@ class WholeBodyController:
             gain = j_prec.T @ lam  # J*_{k|prec}^T Lambda*_{k|prec} (12, dim)
             if k < last:  # no level below the last one needs its null space
                 null = null - (phi_jt @ lam) @ j_prec  # N* - Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
-            levels.append((j_star, c, gain, a_ref, task.yields))
+            levels.append((j_star, c, c_external, gain, a_ref, task.yields))
             reports.append(LevelReport(task.name, state.x - task.goal, a_ref, rank))
         tau, hold = self._torques(levels)
         scale = 1.0
@@ -141,21 +147,28 @@ class WholeBodyController:
     def _torques(self, levels: list) -> tuple[np.ndarray, np.ndarray]:
         """The law's torque (12,) and the hold torque (12,): the same with every reference zero.
 
-        Both are carried as the two columns of one (12, 2) array. A yielding
-        level cancels only the hold part of the higher levels' torque (so
-        gravity and the other biases are compensated once), not the part their
-        references add: the higher tasks may move it.
+        Three columns are carried in one (12, 3) array: the torque, the hold torque, and the hold
+        torque the law would give without the known external force. A yielding level cancels only
+        that last part of the higher levels' torque (so gravity and the other biases are
+        compensated once), not the part their references add, nor the external force's effect,
+        its own or through the higher levels' compensation of it: the higher tasks, and an
+        operator's pull, may move it, in the hold torque too.
         """
         phi = self.cons.phi
-        both = np.zeros((self.cons.n_act, 2))  # columns: tau, hold
-        for j_star, c, gain, a_ref, yields in levels:
-            effect = j_star @ (phi @ both)  # what the higher levels do to this task (dim, 2)
-            rhs = c[:, None] - effect
+        cols = np.zeros((self.cons.n_act, 3))  # columns: tau, hold, hold without the external force
+        for j_star, c, c_external, gain, a_ref, yields in levels:
+            effect = j_star @ (phi @ cols)  # what the higher levels do to this task (dim, 3)
+            rhs = np.column_stack((c_external, c_external, c)) - effect
+            if yields is not False:  # True, or per coordinate
+                # The hold as the law with zero references: it lets the pull through as well
+                # (seen: a hold that resisted it stalled the robot at the ramp's foot whenever
+                # the support guard scaled the references away).
+                free = c - effect[:, 2]
+                rhs[:, 1] = np.where(yields, free, rhs[:, 1])
+                rhs[:, 0] = np.where(yields, free, rhs[:, 0])
             rhs[:, 0] += a_ref
-            if yields:
-                rhs[:, 0] += effect[:, 0] - effect[:, 1]
-            both = both + gain @ rhs
-        return both[:, 0], both[:, 1]
+            cols = cols + gain @ rhs
+        return cols[:, 0], cols[:, 1]
 
     def normal_forces(self, tau: np.ndarray) -> np.ndarray:
         """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,)."""
@@ -169,6 +182,7 @@ class WholeBodyController:
         for fh, ff in zip(f_hold.tolist(), f_full.tolist(), strict=True):
             if ff < self.min_normal_force and fh > ff:
                 scale = min(scale, max(0.0, (fh - self.min_normal_force) / (fh - ff)))
+        self.least_wheel_load = float((f_hold + scale * (f_full - f_hold)).min())
         return scale
 
     def _self_motion_reference(

@@ -17,7 +17,9 @@ operator's Intent into drive commands without jumps:
 - a non-finite law, or a cycle of non-finite feedback, holds the previous
   torque; if that lasts FAULT_HOLD_S, every drive is disabled;
 - a drive fault in the feedback (a latched EMCY, lost feedback) disables every
-  drive, like an e-stop, for as long as it is reported.
+  drive, like an e-stop, for as long as it is reported;
+- while the law drives a free base in guide mode, the operator's force on the
+  hand is estimated (control_core.hand_force) and put into the model of the tick.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from control_core.constraints import ConstrainedDynamics
 from control_core.controller import ControlOutput, WholeBodyController
 from control_core.dynamics import RobotDynamics
 from control_core.estimator import EstimatedState, StateEstimator
+from control_core.hand_force import HandForceObserver
 from control_core.intent import HandMode, Intent, IntentBox
 from control_core.tasks import NOMINAL_POSTURE, BaseTask, ComTask, Gains, HandGuideTask, HandWorldTask, PostureTask
 from models.controller_model import ControllerModel
@@ -59,8 +62,22 @@ PARK_SPEED, UNPARK_SPEED = 0.02, 0.05  # m/s
 PARK_AFTER_S = 0.5
 PARK_KP = 4.0  # 1/s^2
 UNPARK_HAND_ERROR = 0.03  # m
+# An operator leading by the hand (guide mode, control_core.hand_force): a horizontal pull above
+# LEAD_FORCE releases the parked base, and the base's velocity goal is LEAD_ADMITTANCE times it.
+LEAD_FORCE = 15.0  # N
+LEAD_ADMITTANCE = 0.01  # m/s per N
 CROSSFADE_S = 0.1  # s, blend from the old law's torque after a change of hand or posture mode
 GAIN_TAU_S = 0.05
+# The hand-force estimate's low-pass (control_core.hand_force): slow enough to leave the roller
+# bumps (7-16 Hz at walking speed) out, fast enough for an operator's pull.
+HAND_FORCE_CUTOFF_HZ = 5.0
+# The terrain's tilt rate for the COM task (ComTask.tilt_rate): the IMU's roll and pitch rate
+# low-passed at TILT_CUTOFF_HZ (a slope change under the wheels takes about a second; the base
+# rocks on its rollers at 7-16 Hz), and faded out as the smallest predicted wheel load falls from
+# TILT_LOAD_N[1] to TILT_LOAD_N[0]: over a lifting wheel the base tilts because it is tipping, and
+# fed back, that tilt drove the wheel further up (seen: slope-guide tipped on the way down).
+TILT_CUTOFF_HZ = 1.0
+TILT_LOAD_N = (40.0, 100.0)
 FAULT_HOLD_S = 0.05
 UPPER = slice(3, 12)  # waist, hip, arm in actuated order
 # What a tick reports for a level that did not run (read-only: shared by every report).
@@ -68,6 +85,13 @@ _NO_COM, _NO_HAND, _NO_POSTURE = (np.full(n, np.nan) for n in (2, 3, 9))
 for _unset in (_NO_COM, _NO_HAND, _NO_POSTURE):
     _unset.setflags(write=False)
 WHEELS = slice(0, 3)
+
+
+def _glided(gains: Gains, target: Gains, alpha: float) -> Gains:
+    """One first-order step of weight alpha from gains toward target."""
+    if gains == target:
+        return gains
+    return Gains(gains.kp + alpha * (target.kp - gains.kp), gains.kv + alpha * (target.kv - gains.kv))
 
 
 def feedback_is_sane(fb: BusFeedback) -> bool:
@@ -81,7 +105,8 @@ def feedback_is_sane(fb: BusFeedback) -> bool:
 class TickReport:
     """What one tick did. q (20,), v (19,): estimate; tau (12,) N m: commanded;
     saturated (12,) bool; com_error (2,) m; hand_error (3,) m; posture_error (9,) rad;
-    enable (12,) bool; valid: the law gave finite torques."""
+    enable (12,) bool; valid: the law gave finite torques; hand_force (3,) N: the estimated
+    pull on the hand, world axes (zero while not estimated)."""
 
     time_s: float
     q: np.ndarray
@@ -93,6 +118,7 @@ class TickReport:
     posture_error: np.ndarray
     enable: np.ndarray
     valid: bool
+    hand_force: np.ndarray
 
 
 class ControlCore:
@@ -103,13 +129,14 @@ class ControlCore:
         self.dyn = RobotDynamics(cm)
         self.cons = ConstrainedDynamics(self.dyn)
         self.estimator = StateEstimator(self.cons, dt, start_position)
+        self.hand_force = HandForceObserver(self.cons, dt, HAND_FORCE_CUTOFF_HZ)
         intent = intents.get()
         self.nominal_guide_offset = self._hand_offset_at_home()
         self.com = ComTask(np.zeros(2), intent.com_gains)
         self.guide = HandGuideTask(self.nominal_guide_offset, intent.hand_gains)
         self.world_hand = HandWorldTask(np.zeros(3), intent.hand_gains)
         self.posture = PostureTask(NOMINAL_POSTURE, intent.posture_gains, self.dyn)
-        self.base = BaseTask(np.zeros(3), Gains(0.0, intent.base_damping))
+        self.base = BaseTask(np.zeros(3), Gains(0.0, intent.base_damping), intent.heading_gains)
         self._base_gains = self.base.gains  # the base level's target gains (parking changes them)
         self._hand_mode = intent.hand_mode
         self._shaping_s: float | None = 0.0  # time spent shaping the arm; None once the hand task is on
@@ -118,12 +145,15 @@ class ControlCore:
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
         )
+        self._tilt_weight = 1.0 - math.exp(-2.0 * math.pi * TILT_CUTOFF_HZ * dt)
+        self._tilt = np.zeros(2)
         self._glide = 1.0 - math.exp(-dt / GAIN_TAU_S)  # first-order weight a tick, gains and goal rates
         self._stopped = False
         self._ramp = 0.0  # 0..1, the upper body's torque ramp
         self._invalid_s = 0.0
         self._held_world_goal = np.zeros(3)
         self._intent = intent
+        self._force_feedforward = intent.hand_force_feedforward
         self._feedback_ok = True
         self._last_tau = np.zeros(12)
         self._fade_from = np.zeros(12)
@@ -154,7 +184,17 @@ class ControlCore:
     def _tasks(self) -> list:
         if self._shaping_s is not None:
             return [self.com, self.posture, self.base]  # the arm is being shaped: no hand task yet
-        return [self.com, self._hand_task(), self.posture, self.base]
+        if self._hand_mode is HandMode.GUIDE:
+            # An operator's pull on the hand turns the base unless its heading ranks above the
+            # posture (seen: 90 degrees over slope-guide with the heading below it) and is strict.
+            self.base.yields = BaseTask.yields
+            return [self.com, self.guide, self.base, self.posture]
+        # Held there, the heading left slope-goal's hand 10-12 cm from its goal at phase ends (4-6 cm
+        # free).
+        self.base.yields = True
+        # No pull to resist in goal mode, and the base above the posture tipped slope-goal at
+        # the goal's first motion (seen): the posture keeps its rank.
+        return [self.com, self.world_hand, self.posture, self.base]
 
     # -- intent to task settings ----------------------------------------------
     def _apply_intent(self, intent: Intent, active: bool, ramped: bool) -> None:
@@ -242,9 +282,10 @@ class ControlCore:
             (self.posture, intent.posture_gains),
             (self.base, base),
         ):
-            g = t.gains
-            if g != target:
-                t.gains = Gains(g.kp + alpha * (target.kp - g.kp), g.kv + alpha * (target.kv - g.kv))
+            t.gains = _glided(t.gains, target, alpha)
+        # Goal mode has no pull to resist: there the heading is only damped, like the translation.
+        heading = intent.heading_gains if self._hand_mode is HandMode.GUIDE else Gains(0.0, intent.base_damping)
+        self.base.heading_gains = _glided(self.base.heading_gains, heading, alpha)
         if intent.posture_mode is not self.controller.posture_mode:
             self.controller.posture_mode = intent.posture_mode
             self._start_crossfade()
@@ -270,7 +311,32 @@ class ControlCore:
         self._feedback_ok = feedback_is_sane(fb)
         if self._feedback_ok:
             self._last_estimate = self.estimator.update(fb)
+            self._observe_hand_force(fb, intent)
+            self._tilt += self._tilt_weight * (fb.imu_gyro[:2] - self._tilt)
+            low, high = TILT_LOAD_N
+            fade = min(1.0, max(0.0, (self.controller.least_wheel_load - low) / (high - low)))
+            self.com.tilt_rate = fade * self._tilt
         return self._last_estimate
+
+    def _observe_hand_force(self, fb: BusFeedback, intent: Intent) -> None:
+        """The operator's pull, estimated while the whole-body law drives a free base, into this tick's model."""
+        if intent.hand_force_feedforward is not self._force_feedforward:
+            self._force_feedforward = intent.hand_force_feedforward
+            self._start_crossfade()  # the model changes: blend the torque over
+        # Only in guide mode does the operator hold the hand; in goal mode the estimate would be the
+        # model's errors read as a hand force (seen on slope-goal: COM error max 19 -> 33 mm).
+        observing = (
+            intent.hand_force_feedforward
+            and intent.hand_mode is HandMode.GUIDE
+            and intent.upper_body_enabled
+            and intent.base_enabled
+            and not self._stopped
+        )
+        if not observing:
+            self.hand_force.reset()
+            return
+        force = self.hand_force.update(fb.velocity, fb.torque)
+        self.cons.set_external(self.dyn.frame_jacobian(self.cm.hand_frame)[:3].T @ force)
 
     def control(self, fb: BusFeedback, est: EstimatedState) -> tuple[DriveCommand, TickReport]:
         """Phase 2: the drive commands for the estimated state."""
@@ -308,11 +374,19 @@ class ControlCore:
         self._still_s = self._still_s + self.dt if speed < PARK_SPEED else 0.0
         # The hand error of the previous tick: evaluating the task again here would
         # repeat work the controller does anyway.
-        led = math.sqrt(self._last_hand_error @ self._last_hand_error) > UNPARK_HAND_ERROR
+        fx, fy, _ = self.hand_force.force.tolist()
+        pull = math.hypot(fx, fy)
+        led = math.sqrt(self._last_hand_error @ self._last_hand_error) > UNPARK_HAND_ERROR or pull > LEAD_FORCE
+        # The base drives toward the pull (an admittance): rolling with it alone, the robot stalled
+        # where the floor's slope changes under it (seen: held at the ramp's foot by a 60 N pull).
+        self.base.goal_velocity = np.array([LEAD_ADMITTANCE * fx, LEAD_ADMITTANCE * fy, 0.0])
         if self._parked and (speed > UNPARK_SPEED or led or not (active and intent.base_enabled)):
             self._parked = False
         elif not self._parked and active and intent.base_enabled and self._still_s >= PARK_AFTER_S and not led:
             self._parked = True
+            self.base.set_goal(self.base.coordinate(self.dyn))
+        if not (active and intent.base_enabled and self._ramp >= 1.0):
+            # The heading is held from where the law takes the base over.
             self.base.set_goal(self.base.coordinate(self.dyn))
 
     def _hold_base(self, fb: BusFeedback) -> ControlOutput:
@@ -339,4 +413,5 @@ class ControlCore:
             posture_error=levels.get("posture", _NO_POSTURE),
             enable=enable,
             valid=out.valid,
+            hand_force=self.hand_force.force,
         )

@@ -32,6 +32,7 @@ class Intent:
     hand_goal: (3,) m; in GUIDE mode the hand's position relative to the base in
     base axes, in GOAL mode its position in the world; None holds the hand where
     it is when the mode is entered. Gains per task; enable flags per drive group.
+    hand_force_feedforward: in guide mode, the law models the estimated pull on the hand (control_core.hand_force).
     estop: every drive disabled (brakes on) until cleared.
     """
 
@@ -44,7 +45,9 @@ class Intent:
     hand_gains: Gains = field(default_factory=lambda: Gains(400.0, 40.0))
     posture_gains: Gains = field(default_factory=lambda: Gains(30.0, 11.0))
     base_damping: float = 0.5  # 1/s, damping of base translation left free by the tasks
+    heading_gains: Gains = field(default_factory=lambda: Gains(20.0, 9.0))  # holding the base's heading
     posture_mode: PostureMode = PostureMode.SELF_MOTION
+    hand_force_feedforward: bool = True  # estimate the operator's pull on the hand and compensate it
 
     def __post_init__(self) -> None:
         if self.hand_goal is not None:
@@ -56,6 +59,8 @@ class Intent:
             raise ConfigError("base_damping", self.base_damping, "a number in [0, 100] 1/s")
         if not isinstance(self.hand_mode, HandMode):
             raise ConfigError("hand_mode", self.hand_mode, "guide or goal")
+        if not isinstance(self.hand_force_feedforward, bool):
+            raise ConfigError("hand_force_feedforward", self.hand_force_feedforward, "true or false")
         if not isinstance(self.posture_mode, PostureMode):
             raise ConfigError("posture_mode", self.posture_mode, "self_motion or naive")
 

@@ -53,14 +53,15 @@ class Task(ABC):
     its inverse is damped (control_core.linalg.psd_pinv).
     yields: False (the strict hierarchy) makes the level cancel whatever the
     higher levels' torques do to its coordinate; True makes it an impedance that
-    adds its own force and lets the higher levels move it.
+    adds its own force and lets the higher levels move it; a (dim,) bool array
+    says it per coordinate.
     """
 
     name: str
     dim: int
     max_error: float = np.inf
     singular_threshold: float = 0.0
-    yields: bool = False
+    yields: bool | np.ndarray = False
 
     def __init__(self, goal: np.ndarray, gains: Gains) -> None:
         self.goal = self._checked_goal(goal)
@@ -121,6 +122,18 @@ class ComTask(Task):
 
     name, dim = "com", 2
     max_error, singular_threshold = 0.05, 0.02
+
+    def __init__(self, goal: np.ndarray, gains: Gains) -> None:
+        super().__init__(goal, gains)
+        # The base's roll and pitch rate (2,) rad/s, base axes, that the terrain imposes (set each
+        # tick by the core). The model's contacts hold them at zero, so J v misses the COM's
+        # motion over the support while the floor's slope changes under the wheels: at the ramp's
+        # foot the damping then held the COM ~11 mm behind the support centre for the whole
+        # ~1 s pitch change (e = kv v_unseen / kp).
+        self.tilt_rate = np.zeros(2)
+
+    def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
+        return super().reference(state, xdot + state.jacobian[:, 3:5] @ self.tilt_rate)
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         support = dyn.cm.support_frame
@@ -228,16 +241,29 @@ class PostureTask(Task):
 class BaseTask(Task):
     """The base on the floor: world x, y of its origin (m) and its heading psi (rad), (3,).
 
-    With kp = 0 it only damps what the other tasks leave free: in guide mode the
-    base can translate and turn under a fixed upper body without changing the
-    COM, hand or posture coordinates. It yields: as a strict level it would
-    cancel the push that the hand task's reaction gives the base, and the base
-    would not follow the hand. (psi is not wrapped: use kp = 0, or goals near
-    the current heading.)
+    The translation has `gains` (kp = 0: it only damps what the other tasks
+    leave free) and yields: as a strict level it would cancel the push that the
+    hand task's reaction, or an operator's pull, gives the base, and the base
+    would not follow the hand. The heading has `heading_gains` and is strict:
+    it holds its goal (the short way round) against the pull's moment, which
+    would otherwise turn the robot (seen: 90 degrees over slope-guide, with the
+    arm pulled off the base's centre line).
     """
 
     name, dim = "base", 3
-    singular_threshold, yields = 1e-4, True
+    singular_threshold = 1e-4
+    yields = np.array([True, True, False])
+
+    def __init__(self, goal: np.ndarray, gains: Gains, heading_gains: Gains | None = None) -> None:
+        super().__init__(goal, gains)
+        self.heading_gains = Gains(0.0, 0.0) if heading_gains is None else heading_gains
+
+    def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
+        ex, ey, epsi = (state.x - self.goal).tolist()
+        vx, vy, vpsi = (xdot - self.goal_velocity).tolist()
+        g, h = self.gains, self.heading_gains
+        epsi = math.remainder(epsi, math.tau)
+        return np.array([-g.kp * ex - g.kv * vx, -g.kp * ey - g.kv * vy, -h.kp * epsi - h.kv * vpsi])
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         j_base = dyn.base_jacobian()

@@ -146,3 +146,18 @@ def test_a_reported_drive_fault_disables_every_drive_until_it_clears(standing):
     assert not command.enable.any() and not command.torque.any()
     command, _ = core.tick(good)
     assert command.enable.all(), "once the fault is cleared (operator reset) the drives come back"
+
+
+def test_the_hand_force_is_estimated_on_the_simulated_robot_in_guide_mode_only(standing):
+    """A steady 30 N push at the MuJoCo hand site is read back within 15 % (the robot follows it); in goal
+    mode, where nobody holds the hand, nothing is estimated."""
+    world, backend, box, core, _ = standing
+    push = np.array([30.0, 0.0, 0.0])
+    world.apply_hand_force(push)
+    reports = [step(core, backend) for _ in range(600)]
+    force = np.mean([r.hand_force for r in reports[-100:]], axis=0)
+    print(f"estimated {force} N for {push} N")
+    assert np.linalg.norm(force - push) <= 0.15 * np.linalg.norm(push)
+    box.update(hand_mode=HandMode.GOAL)
+    reports = [step(core, backend) for _ in range(100)]
+    assert np.array_equal(reports[-1].hand_force, np.zeros(3))

@@ -13,10 +13,11 @@ from workstation.scenarios import ScenarioError, ScenarioRun, metrics, operator,
 
 # Regression bounds at what this controller achieves now, not the targets
 # (COM <= 5 mm, every wheel loaded throughout): measured here on this transition,
-# COM error max 14.5 mm, and the rear-left wheel unloaded for about 0.26 s in
-# all while the operator pulls up to the grip's 60 N cap.
-COM_BOUND_M = 0.02
-WHEEL_OFF_BOUND_S = 0.4
+# COM error max 9.1 mm, rms 3.0 mm, and a wheel unloaded for 0.089 s in all while the
+# operator pulls up to the grip's 60 N cap (before the hand-force and tilt terms:
+# 14.5 mm and 0.26 s).
+COM_BOUND_M = 0.012
+WHEEL_OFF_BOUND_S = 0.2
 
 
 @pytest.fixture(scope="module")

@@ -142,6 +142,7 @@ class ScenarioRun:
             hand=w.hand_position(),
             grip=self.grip_point,
             grip_force=self.grip_force,
+            hand_force=report.hand_force,
             normal_force=w.wheel_normal_forces(),
             slip=w.wheel_slip(),
             biart=w.biarticular_error(),
