@@ -19,7 +19,9 @@ operator's Intent into drive commands without jumps:
 - a drive fault in the feedback (a latched EMCY, lost feedback) disables every
   drive, like an e-stop, for as long as it is reported;
 - while the law drives a free base in guide mode, the operator's force on the
-  hand is estimated (control_core.hand_force) and put into the model of the tick.
+  hand is estimated (control_core.hand_force) and put into the model of the tick;
+- the COM task's damping sees the terrain's tilt rate (ComTask.tilt_rate,
+  TILT_CUTOFF_HZ, TILT_LOAD_N).
 """
 
 from __future__ import annotations
@@ -87,11 +89,11 @@ for _unset in (_NO_COM, _NO_HAND, _NO_POSTURE):
 WHEELS = slice(0, 3)
 
 
-def _glided(gains: Gains, target: Gains, alpha: float) -> Gains:
-    """One first-order step of weight alpha from gains toward target."""
-    if gains == target:
+def _glided(gains: Gains, kp: float, kv: float, alpha: float) -> Gains:
+    """One first-order step of weight alpha from gains toward (kp, kv)."""
+    if gains.kp == kp and gains.kv == kv:
         return gains
-    return Gains(gains.kp + alpha * (target.kp - gains.kp), gains.kv + alpha * (target.kv - gains.kv))
+    return Gains(gains.kp + alpha * (kp - gains.kp), gains.kv + alpha * (kv - gains.kv))
 
 
 def feedback_is_sane(fb: BusFeedback) -> bool:
@@ -137,7 +139,6 @@ class ControlCore:
         self.world_hand = HandWorldTask(np.zeros(3), intent.hand_gains)
         self.posture = PostureTask(NOMINAL_POSTURE, intent.posture_gains, self.dyn)
         self.base = BaseTask(np.zeros(3), Gains(0.0, intent.base_damping), intent.heading_gains)
-        self._base_gains = self.base.gains  # the base level's target gains (parking changes them)
         self._hand_mode = intent.hand_mode
         self._shaping_s: float | None = 0.0  # time spent shaping the arm; None once the hand task is on
         self._guide_rest = self.nominal_guide_offset  # the guide goal with no operator goal
@@ -187,14 +188,17 @@ class ControlCore:
         if self._hand_mode is HandMode.GUIDE:
             # An operator's pull on the hand turns the base unless its heading ranks above the
             # posture (seen: 90 degrees over slope-guide with the heading below it) and is strict.
-            self.base.yields = BaseTask.yields
             return [self.com, self.guide, self.base, self.posture]
-        # Held there, the heading left slope-goal's hand 10-12 cm from its goal at phase ends (4-6 cm
-        # free).
-        self.base.yields = True
         # No pull to resist in goal mode, and the base above the posture tipped slope-goal at
         # the goal's first motion (seen): the posture keeps its rank.
         return [self.com, self.world_hand, self.posture, self.base]
+
+    def _select_tasks(self) -> None:
+        """The controller's levels for the current stage and hand mode, and whether the base holds its heading:
+        while the arm is shaped and in guide mode. (Held in goal mode, the heading left slope-goal's hand
+        10-12 cm from its goal at phase ends, 4-6 cm free.)"""
+        self.controller.tasks = self._tasks()
+        self.base.hold_heading(self._shaping_s is not None or self._hand_mode is HandMode.GUIDE)
 
     # -- intent to task settings ----------------------------------------------
     def _apply_intent(self, intent: Intent, active: bool, ramped: bool) -> None:
@@ -206,13 +210,13 @@ class ControlCore:
         self._hand_mode = intent.hand_mode
         hand = self._hand_task()
         if switched:
-            self.controller.tasks = self._tasks()
+            self._select_tasks()
             self._start_crossfade()
             self._held_world_goal = self.world_hand.coordinate(self.dyn)
             hand.set_goal(hand.coordinate(self.dyn))  # bumpless
         if not active and self._shaping_s is None:  # the next enable shapes the arm again
             self._shaping_s = 0.0
-            self.controller.tasks = self._tasks()
+            self._select_tasks()
         if not ramped:
             # While the law is off or ramping in, every goal sits on the current
             # coordinate, so enabling starts from zero error and glides to the targets.
@@ -258,7 +262,7 @@ class ControlCore:
         )
         if shaped or self._shaping_s >= SHAPE_MAX_S:
             self._shaping_s = None
-            self.controller.tasks = self._tasks()
+            self._select_tasks()
             self._start_crossfade()
             # With no goal from the operator the hand rests at the home offset, which the nominal
             # posture puts it at; a posture that came to rest elsewhere (the torso leaning on a
@@ -272,20 +276,18 @@ class ControlCore:
 
     def _glide_gains(self, intent: Intent) -> None:
         alpha = self._glide
-        base = self._base_gains
-        if base.kp != (PARK_KP if self._parked else 0.0) or base.kv != intent.base_damping:
-            base = self._base_gains = Gains(PARK_KP if self._parked else 0.0, intent.base_damping)
         for t, target in (
             (self.com, intent.com_gains),
             (self.guide, intent.hand_gains),
             (self.world_hand, intent.hand_gains),
             (self.posture, intent.posture_gains),
-            (self.base, base),
         ):
-            t.gains = _glided(t.gains, target, alpha)
+            t.gains = _glided(t.gains, target.kp, target.kv, alpha)
+        base = self.base
+        base.gains = _glided(base.gains, PARK_KP if self._parked else 0.0, intent.base_damping, alpha)
         # Goal mode has no pull to resist: there the heading is only damped, like the translation.
         heading = intent.heading_gains if self._hand_mode is HandMode.GUIDE else Gains(0.0, intent.base_damping)
-        self.base.heading_gains = _glided(self.base.heading_gains, heading, alpha)
+        base.heading_gains = _glided(base.heading_gains, heading.kp, heading.kv, alpha)
         if intent.posture_mode is not self.controller.posture_mode:
             self.controller.posture_mode = intent.posture_mode
             self._start_crossfade()
@@ -312,11 +314,15 @@ class ControlCore:
         if self._feedback_ok:
             self._last_estimate = self.estimator.update(fb)
             self._observe_hand_force(fb, intent)
-            self._tilt += self._tilt_weight * (fb.imu_gyro[:2] - self._tilt)
-            low, high = TILT_LOAD_N
-            fade = min(1.0, max(0.0, (self.controller.least_wheel_load - low) / (high - low)))
-            self.com.tilt_rate = fade * self._tilt
+            self._observe_tilt(fb)
         return self._last_estimate
+
+    def _observe_tilt(self, fb: BusFeedback) -> None:
+        """The terrain's tilt rate for the COM task, faded out over a lightly loaded wheel (TILT_LOAD_N)."""
+        self._tilt += self._tilt_weight * (fb.imu_gyro[:2] - self._tilt)
+        low, high = TILT_LOAD_N
+        fade = min(1.0, max(0.0, (self.controller.least_wheel_load - low) / (high - low)))
+        self.com.tilt_rate = fade * self._tilt
 
     def _observe_hand_force(self, fb: BusFeedback, intent: Intent) -> None:
         """The operator's pull, estimated while the whole-body law drives a free base, into this tick's model."""

@@ -258,6 +258,10 @@ class BaseTask(Task):
         super().__init__(goal, gains)
         self.heading_gains = Gains(0.0, 0.0) if heading_gains is None else heading_gains
 
+    def hold_heading(self, hold: bool) -> None:
+        """Make the heading strict (held against what turns the base) or let it yield like the translation."""
+        self.yields = np.array([True, True, not hold])
+
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
         ex, ey, epsi = (state.x - self.goal).tolist()
         vx, vy, vpsi = (xdot - self.goal_velocity).tolist()

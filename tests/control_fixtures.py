@@ -46,3 +46,21 @@ def random_standing_state(cm, rng, tilt=0.15):
     q[7:] += rng.uniform(-0.3, 0.3, size=cm.model.nq - 7)
     q[cm.q_index("thorax")] = q[cm.q_index("hip")]  # the wire
     return q, rng.normal(scale=0.3, size=12)
+
+
+def bent_state(cm, rng):
+    """q (20,) at home with every joint moved up to 0.2 rad (the wire kept), and actuated velocities (12,)."""
+    q = cm.neutral()
+    q[7:] += rng.uniform(-0.2, 0.2, size=cm.model.nq - 7)
+    q[cm.q_index("thorax")] = q[cm.q_index("hip")]
+    return q, rng.normal(scale=0.3, size=12)
+
+
+def task_accelerations(stack, tau):
+    """qddot (nv,) of the model under tau (12,), and each task's acceleration J qddot + Jdot qdot."""
+    qddot = stack.cons.forward_dynamics(tau)
+    out = []
+    for task in stack.tasks:
+        st = task.evaluate(stack.dyn)
+        out.append(st.jacobian @ qddot + st.drift)
+    return qddot, out

@@ -8,7 +8,7 @@ import pytest
 from control_core.errors import ConfigError
 from control_core.linalg import psd_pinv
 from control_core.tasks import Gains
-from tests.control_fixtures import Stack, random_standing_state
+from tests.control_fixtures import Stack, random_standing_state, task_accelerations
 
 N_STATES = 10
 
@@ -66,15 +66,6 @@ def test_mass_matrix_is_symmetric(controller_model, states):
     for q, qdot_act in states:
         s.set_state(q, qdot_act)
         assert np.array_equal(s.dyn.mass, s.dyn.mass.T)
-
-
-def task_accelerations(stack, tau):
-    qddot = stack.cons.forward_dynamics(tau)
-    out = []
-    for task in stack.tasks:
-        st = task.evaluate(stack.dyn)
-        out.append(st.jacobian @ qddot + st.drift)
-    return qddot, out
 
 
 def test_feasible_tasks_reach_their_accelerations_and_lower_levels_do_not_disturb(controller_model, states):

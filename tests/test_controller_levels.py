@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 
 from control_core.tasks import BaseTask, Gains
-from tests.control_fixtures import Stack
+from tests.control_fixtures import Stack, bent_state
 
 
 def on_slope(cm, degrees=8.0):
@@ -41,10 +41,7 @@ def test_yielding_base_level_leaves_higher_tasks_exact_and_holds_at_zero_referen
     with_base = Stack(controller_model)
     with_base.tasks.append(BaseTask(np.zeros(3), Gains(0.0, 2.0)))
     with_base.ctrl.tasks = with_base.tasks
-    q = controller_model.neutral()
-    q[7:] += rng.uniform(-0.2, 0.2, size=13)
-    q[controller_model.q_index("thorax")] = q[controller_model.q_index("hip")]
-    qdot_act = rng.normal(scale=0.3, size=12)
+    q, qdot_act = bent_state(controller_model, rng)
     for s in (strict, with_base):
         s.set_state(q, qdot_act)
     a_strict = strict.cons.forward_dynamics(strict.ctrl.compute().tau_unsaturated)

@@ -10,7 +10,7 @@ import pytest
 from control_core.errors import ConfigError
 from control_core.hand_force import HandForceObserver
 from control_core.tasks import BaseTask, Gains
-from tests.control_fixtures import Stack
+from tests.control_fixtures import Stack, bent_state, task_accelerations
 
 DT = 1e-3
 PULL = np.array([40.0, -15.0, 5.0])  # N, world
@@ -48,32 +48,20 @@ def test_observer_rejects_bad_settings(controller_model):
         HandForceObserver(s.cons, DT, max_force=float("nan"))
 
 
-HEADING = Gains(20.0, 9.0)
-
-
-def stack_with_base(controller_model, heading_gains=HEADING):
+def stack_with_base(controller_model):
     """COM > hand > base (translation yields, heading strict) > posture, at a bent, moving state."""
     s = Stack(controller_model)
-    s.tasks.insert(2, BaseTask(np.zeros(3), Gains(0.0, 0.5), heading_gains))
+    s.tasks.insert(2, BaseTask(np.zeros(3), Gains(0.0, 0.5), Gains(20.0, 9.0)))
     s.ctrl.tasks = s.tasks
-    rng = np.random.default_rng(7)
-    q = controller_model.neutral()
-    q[7:] += rng.uniform(-0.2, 0.2, size=13)
-    q[controller_model.q_index("thorax")] = q[controller_model.q_index("hip")]
-    s.set_state(q, rng.normal(scale=0.3, size=12))
+    s.set_state(*bent_state(controller_model, np.random.default_rng(7)))
     return s
-
-
-def accelerations(s, tau):
-    qddot = s.cons.forward_dynamics(tau)
-    return [(st := t.evaluate(s.dyn)).jacobian @ qddot + st.drift for t in s.tasks]
 
 
 def test_strict_levels_meet_their_references_under_a_known_pull(controller_model):
     s = stack_with_base(controller_model)
     s.cons.set_external(hand_jacobian(s).T @ PULL)
     out = s.ctrl.compute()
-    acc = accelerations(s, out.tau_unsaturated)
+    acc = task_accelerations(s, out.tau_unsaturated)[1]
     assert np.allclose(acc[0], out.levels[0].reference, atol=1e-8), "COM"
     assert np.allclose(acc[1], out.levels[1].reference, atol=1e-8), "hand"
     assert acc[2][2] == pytest.approx(out.levels[2].reference[2], abs=1e-8), "the heading"
@@ -84,8 +72,8 @@ def test_the_pull_moves_the_base_translation_only(controller_model):
     heading does not turn with the pull's moment."""
     free, pulled = stack_with_base(controller_model), stack_with_base(controller_model)
     pulled.cons.set_external(hand_jacobian(pulled).T @ PULL)
-    a_free = accelerations(free, free.ctrl.compute().tau_unsaturated)[2]
-    a_pulled = accelerations(pulled, pulled.ctrl.compute().tau_unsaturated)[2]
+    a_free = task_accelerations(free, free.ctrl.compute().tau_unsaturated)[1][2]
+    a_pulled = task_accelerations(pulled, pulled.ctrl.compute().tau_unsaturated)[1][2]
     push = a_pulled[:2] - a_free[:2]
     print(f"base acceleration the pull adds: {push} m/s^2")
     assert push @ PULL[:2] / np.linalg.norm(PULL[:2]) > 0.1
