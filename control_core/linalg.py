@@ -1,12 +1,15 @@
 """Inverses the controller needs, with their thresholds stated once.
 
 - SPD and well conditioned (Lambda_c, phi* with the base free; condition ~1e3):
-  one LAPACK inverse (numpy has no triangular solve, so Cholesky would cost
-  three calls at this size, where the call overhead is the cost); symmetry is
-  restored explicitly.
+  a Cholesky solve against the identity; symmetry is restored explicitly.
 - Possibly rank-deficient or near-singular (every task level: the posture
   after COM and hand by construction, the hand when the arm stretches): an
-  eigen-decomposition pseudo-inverse of the symmetric PSD matrix. Directions
+  eigen-decomposition pseudo-inverse of the symmetric PSD matrix.
+At these sizes (2 to 12) a call's overhead is its cost: Eigen's decompositions
+through eigenpy (Pinocchio's own binding) cost 3 us for a 12 x 12 Cholesky
+solve and 9 us for its eigen-decomposition, numpy.linalg's inv and eigh 8 and
+21 us on these machines (numpy's wrappers check types and set error states on
+every call). Directions
   below RANK_RTOL of the largest eigenvalue are dropped (rank); directions
   below `threshold` of it are damped with a damping that grows from zero at
   the threshold (singular-value dependent damped least squares), so the
@@ -16,6 +19,7 @@
 
 from __future__ import annotations
 
+import eigenpy
 import numpy as np
 
 # Eigenvalues below this fraction of the largest are treated as zero (rank drop).
@@ -23,9 +27,26 @@ RANK_RTOL = 1e-8
 
 
 def spd_inverse(a: np.ndarray) -> np.ndarray:
-    """Inverse of a symmetric positive definite, well-conditioned matrix (symmetrised)."""
-    inv = np.linalg.inv(a)
+    """Inverse of a symmetric positive definite, well-conditioned matrix (symmetrised).
+
+    A matrix that is not (a non-finite state) gives NaN, which the controller's guard turns
+    into holding the last torque, as numpy's inverse would have."""
+    llt = eigenpy.LLT(a)
+    if llt.info() != eigenpy.ComputationInfo.Success:
+        return np.full(a.shape, np.nan)
+    inv = llt.solve(_identity(len(a)))
     return (inv + inv.T) * 0.5
+
+
+_IDENTITIES: dict[int, np.ndarray] = {}
+
+
+def _identity(n: int) -> np.ndarray:
+    eye = _IDENTITIES.get(n)
+    if eye is None:
+        eye = _IDENTITIES[n] = np.eye(n)
+        eye.setflags(write=False)
+    return eye
 
 
 def psd_pinv(
@@ -39,8 +60,9 @@ def psd_pinv(
     has only round-off eigenvalues, which must count as zero however they compare
     with each other.
     """
-    s, vecs = np.linalg.eigh(a)
-    values = s.tolist()  # at most 12 of them: plain floats beat numpy calls here
+    decomposition = eigenpy.SelfAdjointEigenSolver(a)  # reads the lower triangle
+    values = decomposition.eigenvalues().tolist()
+    vecs = decomposition.eigenvectors()  # at most 12 of them: plain floats beat numpy calls here
     s_max = max(values[-1], 1e-300)
     cut = RANK_RTOL * max(s_max, scale)
     # s^2 + lam^2 = max(s^2, (t s_max)^2): one maximum instead of the damping term.
@@ -49,7 +71,7 @@ def psd_pinv(
     rank = sum(x > cut for x in values)
     inverse = (vecs * s_inv) @ vecs.T
     if with_projector:  # the orthogonal projector onto the kept range, from the same decomposition
-        kept = vecs[:, len(values) - rank :]  # eigh sorts ascending: the kept ones are the last
+        kept = vecs[:, len(values) - rank :]  # sorted ascending: the kept ones are the last
         return inverse, rank, kept @ kept.T
     return inverse, rank
 
