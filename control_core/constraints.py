@@ -96,6 +96,9 @@ class ConstrainedDynamics:
         self._no_external = np.zeros(self.n_act)
         self._no_external.setflags(write=False)
         self.external, self.external_acceleration = None, self._no_external
+        # (12, 3): w - phi* G^T f twice, then w: the task biases of the controller's three torque
+        # columns (control_core.controller) in one product.
+        self.bias_columns = np.zeros((self.n_act, 3))
         self.set_wheels_locked(False)
 
     def _lock_state(self, jc: np.ndarray, free: np.ndarray) -> _LockState:
@@ -140,15 +143,17 @@ class ConstrainedDynamics:
         else:
             self.phi = spd_inverse(reduced)
         self.reduced_bias = s.unbar.T @ dyn.bias  # G^T (b + g) (12,)
-        self.bias_acceleration = self.phi @ self.reduced_bias  # qddot_act = phi* tau - w
+        self.bias_acceleration = w = self.phi @ self.reduced_bias  # qddot_act = phi* tau - w
         self.external = None
         self.external_acceleration = self._no_external
+        self.bias_columns[:] = w[:, None]
 
     def set_external(self, generalized_force: np.ndarray) -> None:
         """A known external generalized force (nv,) N / N m this tick (e.g. J_hand^T F): its acceleration
         phi* G^T f (12,) is what it adds to qddot_act."""
         self.external = generalized_force
         self.external_acceleration = self.phi @ (self.unbar_c.T @ generalized_force)
+        self.bias_columns[:, :2] = (self.bias_acceleration - self.external_acceleration)[:, None]
 
     def forward_dynamics(self, tau: np.ndarray, external: np.ndarray | None = None) -> np.ndarray:
         """qddot (nv,) of eq. (4) for actuated torques tau (12,), the external force set this tick and a

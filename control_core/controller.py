@@ -90,6 +90,7 @@ class WholeBodyController:
         # Support guard (N): the model's contacts are bilateral, the floor's are not.
         self.min_normal_force = min_normal_force
         PostureGains(1.0, 1.0, posture_ke)  # validate ke once, here
+        self._posture_gains: tuple = (None, None)  # ((task gains, ke), PostureGains) last used
         self._prev_phi: np.ndarray | None = None
         # The smallest wheel load (N) the model predicts under the last torque (support guard on).
         self.least_wheel_load = math.inf
@@ -104,91 +105,97 @@ class WholeBodyController:
         self.least_wheel_load = math.inf
 
     def compute(self) -> ControlOutput:
-        """Torques for the current (already updated) dynamics and constraints."""
+        """Torques for the current (already updated) dynamics and constraints.
+
+        Three torque columns are carried through the levels in one (12, 3) array: the law's
+        torque, the hold torque (the same with every reference zero) and the hold torque the law
+        would give without the known external force. A yielding level cancels only that last part
+        of the higher levels' effect on it (so gravity and the other biases are compensated once),
+        not the part their references add, nor the external force's effect, its own or through the
+        higher levels' compensation of it: the higher tasks, and an operator's pull, may move it,
+        in the hold torque too. (The hold as the law with zero references lets the pull through as
+        well; seen: a hold that resisted it stalled the robot at the ramp's foot whenever the
+        support guard scaled the references away.)
+        """
         cons, dyn = self.cons, self.cons.dyn
-        phi, unbar = cons.phi, cons.unbar_c
-        w, external = cons.bias_acceleration, cons.external_acceleration
-        null = self._identity
-        levels, reports = [], []
-        last = len(self.tasks) - 1
-        for k, task in enumerate(self.tasks):
-            state: TaskState = task.evaluate(dyn)
-            jac = state.jacobian
-            j_star = jac @ unbar
-            c = j_star @ w - state.drift
-            c_external = c - j_star @ external  # the same with the known external force
-            xdot = jac @ dyn.v
-            j_prec = j_star if k == 0 else j_star @ null
+        phi = cons.phi
+        tasks = self.tasks
+        states: list[TaskState] = [task.evaluate(dyn) for task in tasks]
+        # Every level's rows at once: a numpy call costs the same for 2 rows as for 17.
+        jac = np.concatenate([state.jacobian for state in states])  # (rows, nv)
+        j_star = jac @ cons.unbar_c  # J* (rows, 12)
+        j_phi = j_star @ phi  # J* phi* (rows, 12)
+        xdot_all = jac @ dyn.v
+        # The columns' biases: c_k with the external force, twice, and without it (rows, 3).
+        biases = j_star @ cons.bias_columns - np.concatenate([state.drift for state in states])[:, None]
+        # trace(J*_k phi* J*_k^T), the size of each level unprojected: tells round-off from room.
+        sizes = (j_phi * j_star).sum(axis=1).tolist()
+        cols = np.zeros((cons.n_act, 3))
+        null = None  # N*_prec (12, 12); none above the first level
+        reports = []
+        row, last = 0, len(tasks) - 1
+        for k, (task, state) in enumerate(zip(tasks, states, strict=True)):
+            sl = slice(row, row + task.dim)
+            row += task.dim
+            j_prec = j_star[sl] if null is None else j_star[sl] @ null
             phi_jt = phi @ j_prec.T
             metric = j_prec @ phi_jt
-            # Scale of the task unprojected: trace(J* phi* J*^T), to tell round-off from room.
-            scale = float(metric.trace() if k == 0 else np.vdot(j_star @ phi, j_star))
+            xdot = xdot_all[sl]
+            scale = sum(sizes[sl])
             if self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
                 lam, rank, proj = psd_pinv(metric, task.singular_threshold, scale, with_projector=True)
                 a_ref = self._self_motion_reference(task, state, xdot, proj, rank)
             else:
                 lam, rank = psd_pinv(metric, task.singular_threshold, scale)
                 a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
-            gain = j_prec.T @ lam  # J*_{k|prec}^T Lambda*_{k|prec} (12, dim)
+            rhs = biases[sl] - j_phi[sl] @ cols  # minus what the higher levels do to this task (dim, 3)
+            yields = task.yields
+            if yields is True:  # the yielding rows take column 2's value in columns 0 and 1
+                rhs[:, :2] = rhs[:, 2:]
+            elif yields is not False:  # per coordinate
+                np.copyto(rhs[:, :2], rhs[:, 2:], where=yields[:, None])
+            rhs[:, 0] += a_ref
+            cols += j_prec.T @ (lam @ rhs)  # J*_{k|prec}^T Lambda*_{k|prec} rhs
             if k < last:  # no level below the last one needs its null space
-                null = null - (phi_jt @ lam) @ j_prec  # N* - Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
-            levels.append((j_star, c, c_external, gain, a_ref, task.yields))
+                jbar_j = (phi_jt @ lam) @ j_prec  # Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
+                null = self._identity - jbar_j if null is None else null - jbar_j
             reports.append(LevelReport(task.name, state.x - task.goal, a_ref, rank))
-        tau, hold = self._torques(levels)
+        tau, hold = cols[:, 0], cols[:, 1]
         scale = 1.0
         if self.min_normal_force is not None:
             # The law is affine in the references: between holding every task's
             # acceleration at zero and the full references, take the largest step
             # that keeps every wheel pressed on the ground.
-            scale = self._support_scale(hold, tau)
+            scale = self._support_scale(cols)
             tau = hold + scale * (tau - hold)
         return self._limit(tau, tuple(reports), scale)
-
-    def _torques(self, levels: list) -> tuple[np.ndarray, np.ndarray]:
-        """The law's torque (12,) and the hold torque (12,): the same with every reference zero.
-
-        Three columns are carried in one (12, 3) array: the torque, the hold torque, and the hold
-        torque the law would give without the known external force. A yielding level cancels only
-        that last part of the higher levels' torque (so gravity and the other biases are
-        compensated once), not the part their references add, nor the external force's effect,
-        its own or through the higher levels' compensation of it: the higher tasks, and an
-        operator's pull, may move it, in the hold torque too.
-        """
-        phi = self.cons.phi
-        cols = np.zeros((self.cons.n_act, 3))  # columns: tau, hold, hold without the external force
-        for j_star, c, c_external, gain, a_ref, yields in levels:
-            effect = j_star @ (phi @ cols)  # what the higher levels do to this task (dim, 3)
-            rhs = np.column_stack((c_external, c_external, c)) - effect
-            if yields is not False:  # True, or per coordinate
-                # The hold as the law with zero references: it lets the pull through as well
-                # (seen: a hold that resisted it stalled the robot at the ramp's foot whenever
-                # the support guard scaled the references away).
-                free = c - effect[:, 2]
-                rhs[:, 1] = np.where(yields, free, rhs[:, 1])
-                rhs[:, 0] = np.where(yields, free, rhs[:, 0])
-            rhs[:, 0] += a_ref
-            cols = cols + gain @ rhs
-        return cols[:, 0], cols[:, 1]
 
     def normal_forces(self, tau: np.ndarray) -> np.ndarray:
         """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,)."""
         base, k_act = self.cons.normal_force_terms()
         return base - k_act @ tau
 
-    def _support_scale(self, hold: np.ndarray, full: np.ndarray) -> float:
+    def _support_scale(self, cols: np.ndarray) -> float:
+        """cols (12, 2+): the full torque, then the hold torque."""
         base, k_act = self.cons.normal_force_terms()
-        f_hold, f_full = base - k_act @ hold, base - k_act @ full
-        scale = 1.0
-        for fh, ff in zip(f_hold.tolist(), f_full.tolist(), strict=True):
-            if ff < self.min_normal_force and fh > ff:
-                scale = min(scale, max(0.0, (fh - self.min_normal_force) / (fh - ff)))
-        self.least_wheel_load = float((f_hold + scale * (f_full - f_hold)).min())
+        forces = base[:, None] - k_act @ cols[:, :2]  # (3, 2): full, hold
+        scale, least = 1.0, math.inf
+        f_min = self.min_normal_force
+        for ff, fh in forces.tolist():
+            if ff < f_min and fh > ff:
+                scale = min(scale, max(0.0, (fh - f_min) / (fh - ff)))
+        for ff, fh in forces.tolist():
+            least = min(least, fh + scale * (ff - fh))
+        self.least_wheel_load = least
         return scale
 
     def _self_motion_reference(
         self, task: Task, state: TaskState, xdot: np.ndarray, proj: np.ndarray, rank: int
     ) -> np.ndarray:
-        gains = PostureGains(task.gains.kp, max(task.gains.kv, 1e-3), self.posture_ke)
+        key = (task.gains, self.posture_ke)
+        if self._posture_gains[0] != key:  # built (and validated) when the gains change, not every tick
+            self._posture_gains = (key, PostureGains(task.gains.kp, max(task.gains.kv, 1e-3), self.posture_ke))
+        gains = self._posture_gains[1]
         error = state.x - task.goal
         # Phi_dot by a backward difference; across a rank change Phi jumps, and
         # that jump is not a rate, so it is dropped.

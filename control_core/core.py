@@ -90,9 +90,13 @@ WHEELS = slice(0, 3)
 
 
 def _glided(gains: Gains, kp: float, kv: float, alpha: float) -> Gains:
-    """One first-order step of weight alpha from gains toward (kp, kv)."""
+    """One first-order step of weight alpha from gains toward (kp, kv), landing on them once within 1e-9.
+
+    (A first-order glide never arrives: without the landing, every tick would build new Gains.)"""
     if gains.kp == kp and gains.kv == kv:
         return gains
+    if abs(gains.kp - kp) <= 1e-9 * (1.0 + abs(kp)) and abs(gains.kv - kv) <= 1e-9 * (1.0 + abs(kv)):
+        return Gains(kp, kv)
     return Gains(gains.kp + alpha * (kp - gains.kp), gains.kv + alpha * (kv - gains.kv))
 
 
@@ -177,7 +181,7 @@ class ControlCore:
     def _hand_offset_at_home(self) -> np.ndarray:
         self.dyn.update(self.cm.neutral(), np.zeros(self.dyn.nv))
         rot = self.dyn.base_rotation()
-        return rot.T @ (self.dyn.frame_position(self.cm.hand_frame) - self.dyn.base_position())
+        return rot.T @ (self.dyn.frame_position(self.cm.hand_frame) - self.dyn.base.position)
 
     def _hand_task(self) -> HandGuideTask | HandWorldTask:
         return self.guide if self._hand_mode is HandMode.GUIDE else self.world_hand
@@ -375,7 +379,7 @@ class ControlCore:
         return DriveCommand(torque=tau, enable=enable), self._report(fb, est, out, tau, enable)
 
     def _update_parking(self, intent: Intent, active: bool) -> None:
-        vx, vy, _ = self.dyn.base_velocity()[0].tolist()
+        vx, vy, _ = self.dyn.base.velocity
         speed = math.hypot(vx, vy)
         self._still_s = self._still_s + self.dt if speed < PARK_SPEED else 0.0
         # The hand error of the previous tick: evaluating the task again here would

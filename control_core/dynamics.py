@@ -5,6 +5,11 @@ nothing of it to reconstruct the velocity: control_core.constraints).
 All Jacobians are (rows, nv) in Pinocchio's velocity coordinates; frame
 quantities are LOCAL_WORLD_ALIGNED (origin at the point, axes of the world).
 "Drift" means the classical acceleration at zero joint acceleration: J_dot v.
+
+The base's own motion is read once a tick into plain floats (BaseMotion): the
+tasks' 3-vector arithmetic on it costs less in Python floats than in numpy
+calls, and the base, being the free flyer, needs no Pinocchio pass for its
+twist or its drift.
 """
 
 import math
@@ -19,12 +24,34 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 class Heading(NamedTuple):
-    """The base's heading on the floor: h (2,) unit, J_psi (nv,), psi_dot (rad/s), drift psi_ddot (rad/s^2)."""
+    """The base's heading on the floor: h (2 floats) unit, J_psi (nv,), psi_dot (rad/s), drift psi_ddot (rad/s^2),
+    and J_psi's free-flyer angular columns (3 floats; its only nonzero ones)."""
 
-    h: np.ndarray
+    h: tuple[float, float]
     jacobian: np.ndarray
     rate: float
     drift: float
+    angular_columns: tuple[float, float, float]
+
+
+Vec3 = tuple[float, float, float]
+
+
+class BaseMotion(NamedTuple):
+    """The base at one tick, world axes, in floats.
+
+    rotation: the rows of R (3 x 3); position p (m); velocity v (m/s) of its origin and
+    angular velocity w (rad/s); drift: its origin's classical acceleration at zero joint
+    acceleration, w x v (m/s^2). (Pinocchio's free-flyer velocity is the twist in base axes,
+    and with no parent joint its spatial acceleration at zero qddot is zero, so the angular
+    drift is zero and the linear one is the classical term alone.)
+    """
+
+    rotation: list[list[float]]
+    position: list[float]
+    velocity: Vec3
+    angular: Vec3
+    drift: Vec3
 
 
 class RobotDynamics:
@@ -47,6 +74,7 @@ class RobotDynamics:
         self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._heading: Heading | None = None
+        self.base: BaseMotion | None = None
 
     def update(self, q: np.ndarray, v: np.ndarray) -> None:
         """Kinematics, Jacobians, A, b + g and the drifts at q (nq,), v (nv,)."""
@@ -61,13 +89,23 @@ class RobotDynamics:
         pin.updateFramePlacements(m, d)
         pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)
         self.mass, self.bias = d.M, d.nle
+        placement = d.oMf[self._root_frame]
+        self._rotation = placement.rotation
+        rot = (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._rotation.tolist()
+        lx, ly, lz, ax, ay, az = v[:6].tolist()
+        vx, vy, vz = r00 * lx + r01 * ly + r02 * lz, r10 * lx + r11 * ly + r12 * lz, r20 * lx + r21 * ly + r22 * lz
+        wx, wy, wz = r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az, r20 * ax + r21 * ay + r22 * az
+        self.base = BaseMotion(
+            rot,
+            placement.translation.tolist(),
+            (vx, vy, vz),
+            (wx, wy, wz),
+            (wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx),
+        )
 
     def base_rotation(self) -> np.ndarray:
         """World rotation (3, 3) of the base."""
-        return self.data.oMf[self._root_frame].rotation
-
-    def base_position(self) -> np.ndarray:
-        return self.data.oMf[self._root_frame].translation
+        return self._rotation
 
     def frame_position(self, frame: int) -> np.ndarray:
         return self.data.oMf[frame].translation
@@ -79,15 +117,15 @@ class RobotDynamics:
             jac = self._jacobians[frame] = pin.getFrameJacobian(self.model, self.data, frame, LWA)
         return jac
 
-    def base_jacobian(self) -> np.ndarray:
-        return self.frame_jacobian(self._root_frame)
-
     def com(self) -> np.ndarray:
         return self.data.com[0]
 
     def com_jacobian(self) -> np.ndarray:
         """(3, nv)."""
         return self.data.Jcom
+
+    def com_velocity(self) -> np.ndarray:
+        return self.data.vcom[0]
 
     def frame_velocity(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """Linear (3,) and angular (3,) velocity of a frame, world axes (cached per tick)."""
@@ -104,12 +142,6 @@ class RobotDynamics:
             out = cache[frame] = (motion.linear, motion.angular)
         return out
 
-    def base_velocity(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.frame_velocity(self._root_frame)
-
-    def base_drift(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.frame_drift(self._root_frame)
-
     def com_drift(self) -> np.ndarray:
         return self.data.acom[0]
 
@@ -118,15 +150,13 @@ class RobotDynamics:
 
         With the base x-axis r0 = (a, b, c) and r0_dot = w x r0: psi_dot = g . w,
         g = (-c a, -c b, rho^2) / rho^2, rho^2 = a^2 + b^2; the drift is
-        psi_ddot = g_dot . w + g . alpha at zero joint acceleration.
+        psi_ddot = g_dot . w at zero joint acceleration (the base's angular drift is zero),
+        and J_psi = g^T J_w is g^T R on the free flyer's angular columns.
         """
         if self._heading is None:
-            # Scalar arithmetic on floats: a handful of numpy calls on 3-vectors would cost more.
-            a, b, c = self.base_rotation()[:, 0].tolist()
-            _, w = self.base_velocity()
-            _, alpha = self.base_drift()
-            wx, wy, wz = w.tolist()
-            ax, ay, az = alpha.tolist()
+            base = self.base
+            (a, r01, r02), (b, r11, r12), (c, r21, r22) = base.rotation
+            wx, wy, wz = base.angular
             da, db, dc = wy * c - wz * b, wz * a - wx * c, wx * b - wy * a  # w x r0
             rho2 = a * a + b * b
             k = 2 * (a * da + b * db) / rho2  # rho2_dot / rho2
@@ -134,10 +164,10 @@ class RobotDynamics:
             gx_dot = -(dc * a + c * da) / rho2 - gx * k
             gy_dot = -(dc * b + c * db) / rho2 - gy * k
             rho = math.sqrt(rho2)
+            columns = (gx * a + gy * b + c, gx * r01 + gy * r11 + r21, gx * r02 + gy * r12 + r22)
+            jacobian = np.zeros(self.nv)
+            jacobian[3:6] = columns
             self._heading = Heading(
-                np.array([a / rho, b / rho]),
-                np.array([gx, gy, 1.0]) @ self.base_jacobian()[3:],
-                gx * wx + gy * wy + wz,
-                gx_dot * wx + gy_dot * wy + gx * ax + gy * ay + az,
+                (a / rho, b / rho), jacobian, gx * wx + gy * wy + wz, gx_dot * wx + gy_dot * wy, columns
             )
         return self._heading

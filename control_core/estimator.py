@@ -60,6 +60,5 @@ class StateEstimator:
         v[5] = fb.imu_gyro[2]  # yaw rate about the base normal (the IMU is aligned with the base)
         self.dyn.update(q, v)
         self.cons.update()
-        # v[0:3] is the base's linear velocity in its own frame.
-        self.position = self.position + self.dt * (self.dyn.base_rotation() @ v[0:3])
+        self.position = self.position + self.dt * np.array(self.dyn.base.velocity)
         return EstimatedState(q=q.copy(), v=v)

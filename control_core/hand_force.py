@@ -28,6 +28,7 @@ import numpy as np
 
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
+from control_core.linalg import spd_solve
 
 
 class HandForceObserver:
@@ -57,7 +58,7 @@ class HandForceObserver:
             mass, bias, hand, qdot_before = self._previous
             residual = mass @ ((qdot_act - qdot_before) / self.dt) + bias - tau_applied
             hand_phi = hand @ cons.phi
-            raw = np.linalg.solve(hand_phi @ hand.T, hand_phi @ residual)
+            raw = spd_solve(hand_phi @ hand.T, hand_phi @ residual)
             force = self.force + self._weight * (raw - self.force)
             self.force = np.minimum(np.maximum(force, -self.max_force), self.max_force)
         dyn = cons.dyn

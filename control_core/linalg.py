@@ -38,6 +38,14 @@ def spd_inverse(a: np.ndarray) -> np.ndarray:
     return (inv + inv.T) * 0.5
 
 
+def spd_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with a x = b for a symmetric positive definite a (NaN if it is not, like spd_inverse)."""
+    llt = eigenpy.LLT(a)
+    if llt.info() != eigenpy.ComputationInfo.Success:
+        return np.full(b.shape, np.nan)
+    return llt.solve(b)
+
+
 _IDENTITIES: dict[int, np.ndarray] = {}
 
 
@@ -67,8 +75,12 @@ def psd_pinv(
     cut = RANK_RTOL * max(s_max, scale)
     # s^2 + lam^2 = max(s^2, (t s_max)^2): one maximum instead of the damping term.
     floor = max((threshold * s_max) ** 2, 1e-300)
-    s_inv = [x / max(x * x, floor) if x > cut else 0.0 for x in values]
-    rank = sum(x > cut for x in values)
+    rank = 0
+    s_inv = [0.0] * len(values)
+    for i, x in enumerate(values):
+        if x > cut:
+            s_inv[i] = x / max(x * x, floor)
+            rank += 1
     inverse = (vecs * s_inv) @ vecs.T
     if with_projector:  # the orthogonal projector onto the kept range, from the same decomposition
         kept = vecs[:, len(values) - rank :]  # sorted ascending: the kept ones are the last

@@ -19,7 +19,6 @@ import numpy as np
 
 from control_core.dynamics import RobotDynamics
 from control_core.errors import ConfigError
-from control_core.linalg import cross3
 from models.mjcf_builder import ACTUATED_JOINTS, HOME_JOINTS
 
 
@@ -136,25 +135,54 @@ class ComTask(Task):
         return super().reference(state, xdot + state.jacobian[:, 3:5] @ self.tilt_rate)
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        support = dyn.cm.support_frame
-        d = (dyn.com() - dyn.frame_position(support))[:2]
-        j_d = dyn.com_jacobian()[:2] - dyn.frame_jacobian(support)[:2]
-        dd_drift = (dyn.com_drift() - dyn.frame_drift(support)[0])[:2]
-        heading, j_psi, psi_dot, psi_ddot = dyn.heading()
-        h0, h1 = heading.tolist()
-        axes = np.array([[h0, h1], [-h1, h0]])  # H^T
-        x0, x1 = (axes @ d).tolist()
-        y0, y1 = (axes @ (j_d @ dyn.v)).tolist()  # H^T d_dot
-        a0, a1 = (axes @ dd_drift).tolist()
-        # xdot = H^T d_dot + psi_dot (x2, -x1): the axes turn at the heading rate.
-        jacobian = axes @ j_d + np.outer((x1, -x0), j_psi)
-        drift = np.array(
-            [
-                a0 + 2 * psi_dot * y1 + psi_ddot * x1 - psi_dot**2 * x0,
-                a1 - 2 * psi_dot * y0 - psi_ddot * x0 - psi_dot**2 * x1,
-            ]
+        base = dyn.base
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = base.rotation
+        px, py, pz = base.position
+        wx, wy, wz = base.angular
+        # The support centre s is a base point: with r = s - p, v_s = v + w x r and
+        # a_s = w x v + w x (w x r) at zero joint acceleration.
+        sx, sy, sz = dyn.frame_position(dyn.cm.support_frame).tolist()
+        rx, ry, rz = sx - px, sy - py, sz - pz
+        ux, uy, uz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx  # w x r
+        cx, cy, _ = dyn.com().tolist()
+        cvx, cvy, _ = dyn.com_velocity().tolist()
+        cax, cay, _ = dyn.com_drift().tolist()
+        d0, d1 = cx - sx, cy - sy
+        dd0, dd1 = cvx - base.velocity[0] - ux, cvy - base.velocity[1] - uy
+        dr0 = cax - base.drift[0] - (wy * uz - wz * uy)
+        dr1 = cay - base.drift[1] - (wz * ux - wx * uz)
+        (h0, h1), _, psi_dot, psi_ddot, (g3, g4, g5) = dyn.heading()
+        x0, x1 = h0 * d0 + h1 * d1, h0 * d1 - h1 * d0  # x = H^T d
+        y0, y1 = h0 * dd0 + h1 * dd1, h0 * dd1 - h1 * dd0  # H^T d_dot
+        a0, a1 = h0 * dr0 + h1 * dr1, h0 * dr1 - h1 * dr0  # H^T d_ddot at zero joint acceleration
+        # J = H^T (J_com - J_s) + (x1, -x0) J_psi (the axes turn at the heading rate). J_s has R on
+        # the free flyer's linear columns and -[r]x R on its angular ones; J_psi lives on the latter.
+        s3, s4, s5 = rz * r10 - ry * r20, rz * r11 - ry * r21, rz * r12 - ry * r22  # row 0 of -[r]x R
+        t3, t4, t5 = rx * r20 - rz * r00, rx * r21 - rz * r01, rx * r22 - rz * r02  # row 1
+        jacobian = np.array(((h0, h1), (-h1, h0))) @ dyn.com_jacobian()[:2]
+        jacobian[:, :6] -= (
+            (
+                h0 * r00 + h1 * r10,
+                h0 * r01 + h1 * r11,
+                h0 * r02 + h1 * r12,
+                h0 * s3 + h1 * t3 - x1 * g3,
+                h0 * s4 + h1 * t4 - x1 * g4,
+                h0 * s5 + h1 * t5 - x1 * g5,
+            ),
+            (
+                h0 * r10 - h1 * r00,
+                h0 * r11 - h1 * r01,
+                h0 * r12 - h1 * r02,
+                h0 * t3 - h1 * s3 + x0 * g3,
+                h0 * t4 - h1 * s4 + x0 * g4,
+                h0 * t5 - h1 * s5 + x0 * g5,
+            ),
         )
-        return TaskState(np.array([x0, x1]), jacobian, drift)
+        drift = (
+            a0 + 2 * psi_dot * y1 + psi_ddot * x1 - psi_dot**2 * x0,
+            a1 - 2 * psi_dot * y0 - psi_ddot * x0 - psi_dot**2 * x1,
+        )
+        return TaskState(np.array((x0, x1)), jacobian, np.array(drift))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
         d0, d1 = (dyn.com() - dyn.frame_position(dyn.cm.support_frame))[:2].tolist()
@@ -194,23 +222,33 @@ class HandGuideTask(Task):
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         frame = dyn.cm.hand_frame
-        rot_t = dyn.base_rotation().T
-        r = dyn.frame_position(frame) - dyn.base_position()
+        base = dyn.base
+        rows = base.rotation
         # x depends on the joints only, so the free-flyer columns of J vanish; the joint columns
         # of J_base are zero, which leaves R^T J_hand there.
-        jacobian = rot_t @ dyn.frame_jacobian(frame)[:3]
+        jacobian = dyn.base_rotation().T @ dyn.frame_jacobian(frame)[:3]
         jacobian[:, :6] = 0.0
-        v_hand, _ = dyn.frame_velocity(frame)
-        v_base, w = dyn.base_velocity()
-        a_hand, _ = dyn.frame_drift(frame)
-        a_base, alpha = dyn.base_drift()
-        r_dot = v_hand - v_base
-        # w x r_dot + w x (r_dot - w x r) = w x (2 r_dot - w x r)
-        drift = rot_t @ (a_hand - a_base - cross3(alpha, r) - cross3(w, 2 * r_dot - cross3(w, r)))
-        return TaskState(rot_t @ r, jacobian, drift)
+        hx, hy, hz = dyn.frame_position(frame).tolist()
+        vx, vy, vz = dyn.frame_velocity(frame)[0].tolist()
+        ax, ay, az = dyn.frame_drift(frame)[0].tolist()
+        px, py, pz = base.position
+        bx, by, bz = base.velocity
+        wx, wy, wz = base.angular
+        rx, ry, rz = hx - px, hy - py, hz - pz
+        # The base's angular drift is zero: xddot = R^T (rddot - w x (2 r_dot - w x r)).
+        ex = 2 * (vx - bx) - (wy * rz - wz * ry)
+        ey = 2 * (vy - by) - (wz * rx - wx * rz)
+        ez = 2 * (vz - bz) - (wx * ry - wy * rx)
+        fx = ax - base.drift[0] - (wy * ez - wz * ey)
+        fy = ay - base.drift[1] - (wz * ex - wx * ez)
+        fz = az - base.drift[2] - (wx * ey - wy * ex)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rows
+        x = (r00 * rx + r10 * ry + r20 * rz, r01 * rx + r11 * ry + r21 * rz, r02 * rx + r12 * ry + r22 * rz)
+        drift = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz, r02 * fx + r12 * fy + r22 * fz)
+        return TaskState(np.array(x), jacobian, np.array(drift))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
-        return dyn.base_rotation().T @ (dyn.frame_position(dyn.cm.hand_frame) - dyn.base_position())
+        return dyn.base_rotation().T @ (dyn.frame_position(dyn.cm.hand_frame) - dyn.base.position)
 
 
 class PostureTask(Task):
@@ -270,14 +308,15 @@ class BaseTask(Task):
         return np.array([-g.kp * ex - g.kv * vx, -g.kp * ey - g.kv * vy, -h.kp * epsi - h.kv * vpsi])
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        j_base = dyn.base_jacobian()
-        a_lin, _ = dyn.base_drift()
-        heading, j_psi, _, psi_ddot = dyn.heading()
-        px, py, _ = dyn.base_position().tolist()
-        h0, h1 = heading.tolist()
-        jacobian = np.empty((3, dyn.nv))
-        jacobian[:2], jacobian[2] = j_base[:2], j_psi
-        return TaskState(np.array([px, py, math.atan2(h1, h0)]), jacobian, np.array([a_lin[0], a_lin[1], psi_ddot]))
+        base = dyn.base
+        (h0, h1), j_psi, _, psi_ddot, _ = dyn.heading()
+        jacobian = np.zeros((3, dyn.nv))
+        jacobian[:2, :3] = base.rotation[:2]  # the origin's world x, y velocity is R v_local
+        jacobian[2] = j_psi
+        px, py, _ = base.position
+        return TaskState(
+            np.array((px, py, math.atan2(h1, h0))), jacobian, np.array((base.drift[0], base.drift[1], psi_ddot))
+        )
 
 
 # The posture of DESIGN.md, the model's home: zero except the elbow at 90 degrees.
