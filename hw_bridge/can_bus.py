@@ -19,13 +19,16 @@ malformed frames (wrong length) themselves.
 
 from __future__ import annotations
 
+import queue
 import socket
 import threading
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 import can
 import canopen
+from can.interfaces.virtual import VirtualBus
 
 from hw_bridge.errors import BridgeError
 from hw_bridge.pdo import SYNC_COB_ID
@@ -70,6 +73,47 @@ class TrafficCounter(can.Listener):
         return TrafficStats(self.received, self.unknown, self.malformed)
 
 
+class CopyingVirtualBus(VirtualBus):
+    """python-can's virtual bus, with a field-wise copy of each frame in place of its deep copy.
+
+    VirtualBus.send deep-copies a frame once per other bus on the channel (copy.deepcopy through
+    Message.__deepcopy__: ~15 us here, the largest single cost of a simulated cycle's ~40 frames).
+    A frame's fields are immutable values except its data, which each copy gets afresh: all the
+    deep copy protects. Everything else (the channel registry, the queues, timestamps, is_rx) is
+    VirtualBus's, so these buses share channels with plain `virtual` ones, such as an independent
+    master's.
+    """
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        data = bytes(msg.data)  # each Message below makes its own bytearray of it
+        all_sent = True
+        for bus_queue in self.channel:
+            if bus_queue is self.queue and not self.receive_own_messages:
+                continue
+            copy = can.Message(
+                timestamp=timestamp,
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame,
+                channel=self.channel_id,
+                dlc=msg.dlc,
+                data=data,
+                is_fd=msg.is_fd,
+                is_rx=bus_queue is not self.queue,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator,
+            )
+            try:
+                bus_queue.put(copy, block=True, timeout=timeout)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
+
+
 class BusLink:
     """A canopen Network connected to the bus `spec` describes, with a traffic counter."""
 
@@ -94,7 +138,11 @@ class BusLink:
         if self.spec.fd:
             kwargs["fd"] = True
         try:
-            self.bus = can.Bus(**kwargs)
+            if self.spec.interface == "virtual":
+                kwargs.pop("interface")
+                self.bus = CopyingVirtualBus(**kwargs)
+            else:
+                self.bus = can.Bus(**kwargs)
         except (OSError, can.CanError) as exc:
             reason = socketcan_unavailable(self.spec.channel) if self.spec.interface == "socketcan" else None
             raise BridgeError(
