@@ -181,7 +181,7 @@ class ControlCore:
     def _hand_offset_at_home(self) -> np.ndarray:
         self.dyn.update(self.cm.neutral(), np.zeros(self.dyn.nv))
         rot = self.dyn.base_rotation()
-        return rot.T @ (self.dyn.frame_position(self.cm.hand_frame) - self.dyn.base.position)
+        return rot.T @ (self.dyn.frame_position(self.cm.hand_frame) - self.dyn.base_position())
 
     def _hand_task(self) -> HandGuideTask | HandWorldTask:
         return self.guide if self._hand_mode is HandMode.GUIDE else self.world_hand

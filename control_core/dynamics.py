@@ -103,9 +103,24 @@ class RobotDynamics:
             (wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx),
         )
 
+    def update_positions(self, q: np.ndarray) -> None:
+        """Placements and the COM alone at q (nq,), for coordinates (Task.coordinate): a fraction of
+        update()'s cost. Everything else (Jacobians, velocities, A, the base's motion) is left
+        as it was: do not evaluate tasks after this."""
+        m, d = self.model, self.data
+        self.q = q
+        self._jacobians, self._velocities, self._drifts = {}, {}, {}
+        self._heading, self.base = None, None
+        pin.centerOfMass(m, d, q, False)  # the forward kinematics, then the COM
+        pin.updateFramePlacements(m, d)
+        self._rotation = d.oMf[self._root_frame].rotation
+
     def base_rotation(self) -> np.ndarray:
         """World rotation (3, 3) of the base."""
         return self._rotation
+
+    def base_position(self) -> np.ndarray:
+        return self.data.oMf[self._root_frame].translation
 
     def frame_position(self, frame: int) -> np.ndarray:
         return self.data.oMf[frame].translation

@@ -248,7 +248,7 @@ class HandGuideTask(Task):
         return TaskState(np.array(x), jacobian, np.array(drift))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
-        return dyn.base_rotation().T @ (dyn.frame_position(dyn.cm.hand_frame) - dyn.base.position)
+        return dyn.base_rotation().T @ (dyn.frame_position(dyn.cm.hand_frame) - dyn.base_position())
 
 
 class PostureTask(Task):
@@ -317,6 +317,11 @@ class BaseTask(Task):
         return TaskState(
             np.array((px, py, math.atan2(h1, h0))), jacobian, np.array((base.drift[0], base.drift[1], psi_ddot))
         )
+
+    def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        px, py, _ = dyn.base_position().tolist()
+        rot = dyn.base_rotation()
+        return np.array((px, py, math.atan2(rot[1, 0], rot[0, 0])))
 
 
 # The posture of DESIGN.md, the model's home: zero except the elbow at 90 degrees.

@@ -143,3 +143,6 @@ def test_coordinate_is_the_evaluated_coordinate(dyn, index):
         q, v = random_state(dyn.cm, rng)
         x = evaluate_at(dyn, task, q, v).x
         assert np.allclose(task.coordinate(dyn), x, atol=1e-12)
+        dyn.update(pin.neutral(dyn.model), np.zeros(dyn.nv))
+        dyn.update_positions(q)  # the placements alone, as for ground-truth metrics
+        assert np.allclose(task.coordinate(dyn), x, atol=1e-12)

@@ -118,7 +118,7 @@ class ScenarioRun:
 
     def truth_com_error(self) -> np.ndarray:
         d = self.world.data
-        self._truth.update(self._map.q_to_pin(d.qpos), self._map.v_to_pin(d.qpos, d.qvel))
+        self._truth.update_positions(self._map.q_to_pin(d.qpos))
         return self._truth_com.coordinate(self._truth)
 
     def base_travel(self) -> float:
