@@ -92,6 +92,10 @@ class ConstrainedDynamics:
             False: self._lock_state(rows[:7], np.arange(self.n_act)),
             True: self._lock_state(rows, np.arange(len(cm.wheels), self.n_act)),
         }
+        # The base's planar twist (vx, vy in base axes, wz) from the wheel speeds (3, 3): rows 0, 1, 5 of
+        # UNbar_c's wheel columns with the wheels free (the other base rows are zero: the contacts).
+        self.wheels_to_planar_twist = self._states[False].unbar[[0, 1, 5], :3].copy()
+        self.wheels_to_planar_twist.setflags(write=False)
         self.phi = np.zeros((self.n_act, self.n_act))
         self._no_external = np.zeros(self.n_act)
         self._no_external.setflags(write=False)

@@ -81,6 +81,12 @@ HAND_FORCE_CUTOFF_HZ = 5.0
 TILT_CUTOFF_HZ = 1.0
 TILT_LOAD_N = (40.0, 100.0)
 FAULT_HOLD_S = 0.05
+# Traction: a wheel the odometry finds slipping (control_core.odometry; lifted, it spins freely under
+# the law's torque) is instead damped toward the speed of the estimated base motion, with
+# TRACTION_DAMPING, until TRACTION_HOLD_S after its slip was last seen: it lands rolling, not
+# spinning (seen: 4 m/s of slip at the ramp's foot, and a kick to the base when the wheel landed).
+TRACTION_DAMPING = 0.5  # N m per rad/s (a free wheel, ~0.005 kg m^2, settles in ~10 ms)
+TRACTION_HOLD_S = 0.05
 UPPER = slice(3, 12)  # waist, hip, arm in actuated order
 # What a tick reports for a level that did not run (read-only: shared by every report).
 _NO_COM, _NO_HAND, _NO_POSTURE = (np.full(n, np.nan) for n in (2, 3, 9))
@@ -163,6 +169,7 @@ class ControlCore:
         self._last_tau = np.zeros(12)
         self._fade_from = np.zeros(12)
         self._fade_left = 0.0
+        self._traction_s = np.zeros(3)  # per wheel: how long its traction damping still holds
         self._parked = False
         self._still_s = 0.0
         self._last_hand_error = np.zeros(3)
@@ -345,7 +352,7 @@ class ControlCore:
         if not observing:
             self.hand_force.reset()
             return
-        force = self.hand_force.update(fb.velocity, fb.torque)
+        force = self.hand_force.update(self.estimator.qdot_act, fb.torque)
         self.cons.set_external(self.dyn.frame_jacobian(self.cm.hand_frame)[:3].T @ force)
 
     def control(self, fb: BusFeedback, est: EstimatedState) -> tuple[DriveCommand, TickReport]:
@@ -370,6 +377,7 @@ class ControlCore:
         if self._invalid_s >= FAULT_HOLD_S:
             enable[:] = False
         tau = np.where(enable, out.tau, 0.0)
+        self._traction(fb, tau, enable)
         tau[UPPER] *= self._ramp
         if self._fade_left > 0:
             weight = self._fade_left / CROSSFADE_S
@@ -377,6 +385,18 @@ class ControlCore:
             self._fade_left -= self.dt
         self._last_tau = tau
         return DriveCommand(torque=tau, enable=enable), self._report(fb, est, out, tau, enable)
+
+    def _traction(self, fb: BusFeedback, tau: np.ndarray, enable: np.ndarray) -> None:
+        """Damp a slipping wheel toward the estimated base motion's speed (TRACTION_DAMPING), in place."""
+        slipping = self.estimator.wheels.slipping
+        if slipping is not None:
+            self._traction_s[slipping] = TRACTION_HOLD_S
+        if self._traction_s.any():
+            held = (self._traction_s > 0) & enable[WHEELS]
+            damping = -TRACTION_DAMPING * (fb.velocity[WHEELS] - self.estimator.qdot_act[WHEELS])
+            limit = self.cm.torque_limits[WHEELS]
+            tau[WHEELS] = np.where(held, np.clip(damping, -limit, limit), tau[WHEELS])
+            self._traction_s = np.maximum(self._traction_s - self.dt, 0.0)
 
     def _update_parking(self, intent: Intent, active: bool) -> None:
         vx, vy, _ = self.dyn.base.velocity

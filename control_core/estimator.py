@@ -11,9 +11,12 @@
   base (seen on the ramp's foot: -1.7 rad/s estimated while the base turned at
   +0.1 rad/s), which the heading terms of the COM task and the base damping
   answer with wheel torques that spin that wheel further. The gyro does not
-  depend on the contacts. (Roll and pitch rates stay zero, as the contact
-  model has them: fed back, the gyro's pitch rate drove the hip against the
-  base's rocking on its contacts until it tipped, filtered or not.)
+  depend on the contacts. With it the wheels over-determine the base's planar
+  velocity, and a slipping wheel is left out of it (control_core.odometry): the
+  wheel speeds the rest of the tick sees (qdot_act) are the ones of that motion.
+  (Roll and pitch rates stay zero, as the contact model has them: fed back,
+  the gyro's pitch rate drove the hip against the base's rocking on its
+  contacts until it tipped, filtered or not.)
 - base position: odometry, the integral of that base velocity.
 The estimator fills the shared RobotDynamics and ConstrainedDynamics for the
 tick, so the controller reuses everything it computed.
@@ -28,6 +31,7 @@ import numpy as np
 from control_core.backend import BusFeedback
 from control_core.constraints import ConstrainedDynamics
 from control_core.dynamics import RobotDynamics
+from control_core.odometry import WheelOdometry
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,10 @@ class StateEstimator:
         self._q_hip, self._q_thorax = cm.q_index("hip"), cm.q_index("thorax")
         self.position = np.array(start_position, dtype=float)  # odometry, world, m
         self._q = cm.neutral()
+        self.wheels = WheelOdometry(np.linalg.inv(constraints.wheels_to_planar_twist))
+        # The actuated velocities (12,) rad/s of the last update: the encoders', the wheels' made
+        # consistent with the base motion estimated from them and the gyro.
+        self.qdot_act = np.zeros(len(cm.actuated_joints))
 
     def update(self, fb: BusFeedback) -> EstimatedState:
         q = self._q
@@ -56,8 +64,16 @@ class StateEstimator:
         q[3:7] = (x, y, z, w)
         q[self._q_act] = fb.position
         q[self._q_thorax] = q[self._q_hip]
-        v = self.cons.velocity_from_actuated(fb.velocity)
-        v[5] = fb.imu_gyro[2]  # yaw rate about the base normal (the IMU is aligned with the base)
+        yaw_rate = float(fb.imu_gyro[2])  # about the base normal (the IMU is aligned with the base)
+        qdot = fb.velocity
+        if self.cons.wheels_locked:
+            self.wheels.reset()
+        else:
+            qdot = qdot.copy()
+            qdot[0:3] = self.wheels.wheel_speeds(qdot[0:3], yaw_rate)
+        self.qdot_act = qdot
+        v = self.cons.velocity_from_actuated(qdot)
+        v[5] = yaw_rate
         self.dyn.update(q, v)
         self.cons.update()
         self.position = self.position + self.dt * np.array(self.dyn.base.velocity)

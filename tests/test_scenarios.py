@@ -18,6 +18,7 @@ from workstation.scenarios import ScenarioError, ScenarioRun, metrics, operator,
 # 14.5 mm and 0.26 s).
 COM_BOUND_M = 0.012
 WHEEL_OFF_BOUND_S = 0.2
+SLIP_BOUND_MPS = 0.03
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +49,9 @@ def test_guided_over_the_flat_to_ramp_transition_keeps_balance(transition_run):
     unloaded_s = np.sum(a["normal_force"][lead].min(axis=1) <= 0.0) * 1e-3
     print(f"time with a wheel unloaded: {unloaded_s:.3f} s")
     assert unloaded_s <= WHEEL_OFF_BOUND_S
+    slip_rms = float(np.sqrt(np.mean(a["slip"][lead] ** 2)))
+    print(f"wheel slip rms while led: {slip_rms:.4f} m/s")
+    assert slip_rms <= SLIP_BOUND_MPS, "a lifted wheel was left spinning (control_core.odometry, ControlCore traction)"
     assert a["biart"].max() <= 1e-3
     assert np.all(np.isfinite(a["tau"])) and all(a["enable"][-1])
     assert not metrics(run, "slope-guide")["tipped"]

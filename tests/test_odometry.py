@@ -1,0 +1,70 @@
+"""The wheel odometry: exact for rolling wheels, and a slipping wheel left out of the base's velocity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control_core.constraints import ConstrainedDynamics
+from control_core.dynamics import RobotDynamics
+from control_core.errors import ConfigError
+from control_core.odometry import SLIP_RESIDUAL, WheelOdometry
+
+
+@pytest.fixture(scope="module")
+def twist_to_wheels(controller_model):
+    return np.linalg.inv(ConstrainedDynamics(RobotDynamics(controller_model)).wheels_to_planar_twist)
+
+
+def test_the_matrix_is_the_constraints_inverse(controller_model, twist_to_wheels):
+    """Wheel speeds of a planar twist, put through UNbar_c, give that twist back (and no vertical motion)."""
+    cons = ConstrainedDynamics(RobotDynamics(controller_model))
+    twist = np.array([0.3, -0.2, 0.7])
+    qdot = np.zeros(12)
+    qdot[0:3] = twist_to_wheels @ twist
+    v = cons.velocity_from_actuated(qdot)
+    assert np.allclose(v[[0, 1, 5]], twist, atol=1e-12)
+    assert np.allclose(v[2:5], 0.0, atol=1e-12)
+
+
+def test_rolling_wheels_are_taken_as_they_are(twist_to_wheels):
+    odometry = WheelOdometry(twist_to_wheels)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        twist = rng.normal(scale=(0.5, 0.5, 1.0))
+        wheels = twist_to_wheels @ twist
+        assert np.allclose(odometry.wheel_speeds(wheels, twist[2]), wheels, atol=1e-12)
+        assert odometry.slipping is None
+        assert np.allclose(odometry.velocity, twist[:2], atol=1e-12)
+
+
+@pytest.mark.parametrize("wheel", [0, 1, 2])
+def test_a_spinning_wheel_is_left_out(twist_to_wheels, wheel):
+    odometry = WheelOdometry(twist_to_wheels)
+    twist = np.array([0.5, 0.05, 0.1])
+    rolling = twist_to_wheels @ twist
+    odometry.wheel_speeds(rolling, twist[2])  # the base's motion so far
+    spinning = rolling.copy()
+    spinning[wheel] += 30.0  # lifted, spun up by its drive (seen: 36 rad/s against 5)
+    speeds = odometry.wheel_speeds(spinning, twist[2])
+    assert odometry.slipping == wheel
+    assert np.allclose(speeds, rolling, atol=1e-12)
+    assert np.allclose(odometry.velocity, twist[:2], atol=1e-12)
+    # Taken as rolling (the least-squares fit), the spin would have read as a fast base.
+    fit = np.linalg.lstsq(twist_to_wheels[:, :2], spinning - twist_to_wheels[:, 2] * twist[2], rcond=None)[0]
+    assert np.linalg.norm(fit - twist[:2]) > 1.0
+
+
+def test_small_disagreement_is_fitted_not_rejected(twist_to_wheels):
+    odometry = WheelOdometry(twist_to_wheels)
+    twist = np.array([0.3, 0.0, 0.0])
+    noisy = twist_to_wheels @ twist + np.array([0.5 * SLIP_RESIDUAL, 0.0, 0.0])
+    odometry.wheel_speeds(noisy, 0.0)
+    assert odometry.slipping is None
+
+
+def test_bad_configuration_is_refused(twist_to_wheels):
+    with pytest.raises(ConfigError, match="twist_to_wheels"):
+        WheelOdometry(np.eye(2))
+    with pytest.raises(ConfigError, match=r"residual_threshold = -1.0: expected a wheel speed > 0 rad/s"):
+        WheelOdometry(twist_to_wheels, residual_threshold=-1.0)
