@@ -28,7 +28,9 @@ from control_core.errors import ConfigError
 
 # Wheel-speed residual (rad/s) beyond which a wheel counts as slipping. A wheel that slips by s
 # leaves a residual of about s / 3 on each wheel (three wheels, one redundancy): 1 rad/s flags a
-# slip of ~0.3 m/s at the 0.1 m radius. (Rolling over the rollers leaves < 0.1 rad/s.)
+# slip of ~0.3 m/s at the 0.1 m radius. Lower is not better: at 0.3 rad/s slope-guide at 0.5 m/s
+# and slope-goal at 0.45 m/s tipped (the estimate, chosen by its nearness to the last one, can
+# hold on to a wrong branch when it is asked to choose often); at 1 rad/s both run through.
 SLIP_RESIDUAL = 1.0
 
 
