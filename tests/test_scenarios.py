@@ -13,9 +13,10 @@ from workstation.scenarios import ScenarioError, ScenarioRun, metrics, operator,
 
 # Regression bounds at what this controller achieves now, not the targets
 # (COM <= 5 mm, every wheel loaded throughout): measured here on this transition,
-# COM error max 9.1 mm, rms 3.0 mm, and a wheel unloaded for 0.089 s in all while the
+# COM error max 9.6 mm, rms 3.0 mm, and a wheel unloaded for 0.144 s in all while the
 # operator pulls up to the grip's 60 N cap (before the hand-force and tilt terms:
-# 14.5 mm and 0.26 s).
+# 14.5 mm and 0.26 s); wheel slip rms 0.025 m/s (0.081 m/s with the slipping wheel
+# taken as rolling and driven: the odometry's threshold set out of reach).
 COM_BOUND_M = 0.012
 WHEEL_OFF_BOUND_S = 0.2
 SLIP_BOUND_MPS = 0.03
