@@ -186,7 +186,8 @@ class WholeBodyController:
                 scale = min(scale, max(0.0, (fh - f_min) / (fh - ff)))
         for ff, fh in forces.tolist():
             least = min(least, fh + scale * (ff - fh))
-        self.least_wheel_load = least
+        # Python's min passes NaN over; a non-finite prediction is no load at all (the tilt term fades out).
+        self.least_wheel_load = least if math.isfinite(forces.sum()) else -math.inf
         return scale
 
     def _self_motion_reference(

@@ -107,10 +107,11 @@ def _glided(gains: Gains, kp: float, kv: float, alpha: float) -> Gains:
 
 
 def feedback_is_sane(fb: BusFeedback) -> bool:
-    """Finite encoders and rates, and a unit IMU quaternion (within 10 %)."""
+    """Finite encoders, rates and gyro, and a unit IMU quaternion (within 10 %)."""
     quat = fb.imu_quat
-    # A sum is finite only if every term is (one check instead of three).
-    return math.isfinite(fb.position.sum() + fb.velocity.sum() + quat.sum()) and 0.81 < quat @ quat < 1.21
+    # A sum is finite only if every term is (one check instead of four).
+    finite = math.isfinite(fb.position.sum() + fb.velocity.sum() + quat.sum() + fb.imu_gyro.sum())
+    return finite and 0.81 < quat @ quat < 1.21
 
 
 @dataclass(frozen=True)
@@ -377,7 +378,8 @@ class ControlCore:
         if self._invalid_s >= FAULT_HOLD_S:
             enable[:] = False
         tau = np.where(enable, out.tau, 0.0)
-        self._traction(fb, tau, enable)
+        if self._feedback_ok:  # a malformed cycle holds the last torque, traction's included
+            self._traction(fb, tau, enable)
         tau[UPPER] *= self._ramp
         if self._fade_left > 0:
             weight = self._fade_left / CROSSFADE_S

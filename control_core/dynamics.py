@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from control_core.errors import ControlError
 from models.controller_model import ControllerModel
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -74,7 +75,10 @@ class RobotDynamics:
         self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._heading: Heading | None = None
-        self.base: BaseMotion | None = None
+        self._rotation = np.eye(3)
+        zero = (0.0, 0.0, 0.0)
+        # None only after update_positions(): the tick's motion terms are then not valid.
+        self.base: BaseMotion | None = BaseMotion(self._rotation.tolist(), [0.0, 0.0, 0.0], zero, zero, zero)
 
     def update(self, q: np.ndarray, v: np.ndarray) -> None:
         """Kinematics, Jacobians, A, b + g and the drifts at q (nq,), v (nv,)."""
@@ -115,6 +119,15 @@ class RobotDynamics:
         pin.updateFramePlacements(m, d)
         self._rotation = d.oMf[self._root_frame].rotation
 
+    def motion(self) -> BaseMotion:
+        """The base's motion this tick (not valid after update_positions: ControlError)."""
+        self._check_motion()
+        return self.base
+
+    def _check_motion(self) -> None:
+        if self.base is None:
+            raise ControlError("Jacobians and motion terms after update_positions(): call update(q, v) first")
+
     def base_rotation(self) -> np.ndarray:
         """World rotation (3, 3) of the base."""
         return self._rotation
@@ -129,6 +142,7 @@ class RobotDynamics:
         """(6, nv): linear rows then angular rows, at the frame origin, world axes (cached per tick)."""
         jac = self._jacobians.get(frame)
         if jac is None:
+            self._check_motion()
             jac = self._jacobians[frame] = pin.getFrameJacobian(self.model, self.data, frame, LWA)
         return jac
 
@@ -153,6 +167,7 @@ class RobotDynamics:
     def _motion(self, cache: dict, getter, frame: int) -> tuple[np.ndarray, np.ndarray]:
         out = cache.get(frame)
         if out is None:
+            self._check_motion()
             motion = getter(self.model, self.data, frame, LWA)
             out = cache[frame] = (motion.linear, motion.angular)
         return out
@@ -169,6 +184,7 @@ class RobotDynamics:
         and J_psi = g^T J_w is g^T R on the free flyer's angular columns.
         """
         if self._heading is None:
+            self._check_motion()
             base = self.base
             (a, r01, r02), (b, r11, r12), (c, r21, r22) = base.rotation
             wx, wy, wz = base.angular

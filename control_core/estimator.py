@@ -65,11 +65,10 @@ class StateEstimator:
         q[self._q_act] = fb.position
         q[self._q_thorax] = q[self._q_hip]
         yaw_rate = float(fb.imu_gyro[2])  # about the base normal (the IMU is aligned with the base)
-        qdot = fb.velocity
+        qdot = fb.velocity.copy()
         if self.cons.wheels_locked:
             self.wheels.reset()
         else:
-            qdot = qdot.copy()
             qdot[0:3] = self.wheels.wheel_speeds(qdot[0:3], yaw_rate)
         self.qdot_act = qdot
         v = self.cons.velocity_from_actuated(qdot)

@@ -59,8 +59,9 @@ class HandForceObserver:
             residual = mass @ ((qdot_act - qdot_before) / self.dt) + bias - tau_applied
             hand_phi = hand @ cons.phi
             raw = spd_solve(hand_phi @ hand.T, hand_phi @ residual)
-            force = self.force + self._weight * (raw - self.force)
-            self.force = np.minimum(np.maximum(force, -self.max_force), self.max_force)
+            if math.isfinite(raw.sum()):  # a singular hand metric gives NaN: keep the last estimate
+                force = self.force + self._weight * (raw - self.force)
+                self.force = np.minimum(np.maximum(force, -self.max_force), self.max_force)
         dyn = cons.dyn
         hand = dyn.frame_jacobian(dyn.cm.hand_frame)[:3] @ cons.unbar_c
         self._previous = (cons.reduced_mass, cons.reduced_bias, hand, qdot_act.copy())

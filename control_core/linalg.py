@@ -4,17 +4,17 @@
   a Cholesky solve against the identity; symmetry is restored explicitly.
 - Possibly rank-deficient or near-singular (every task level: the posture
   after COM and hand by construction, the hand when the arm stretches): an
-  eigen-decomposition pseudo-inverse of the symmetric PSD matrix.
-At these sizes (2 to 12) a call's overhead is its cost: Eigen's decompositions
-through eigenpy (Pinocchio's own binding) cost 3 us for a 12 x 12 Cholesky
-solve and 9 us for its eigen-decomposition, numpy.linalg's inv and eigh 8 and
-21 us on these machines (numpy's wrappers check types and set error states on
-every call). Directions
+  eigen-decomposition pseudo-inverse of the symmetric PSD matrix. Directions
   below RANK_RTOL of the largest eigenvalue are dropped (rank); directions
   below `threshold` of it are damped with a damping that grows from zero at
   the threshold (singular-value dependent damped least squares), so the
   inverse is exact away from singularities and bounded, 1 / (2 threshold
   s_max) at most, near them.
+At these sizes (2 to 12) a call's overhead is its cost: Eigen's decompositions
+through eigenpy (Pinocchio's own binding) cost 3 us for a 12 x 12 Cholesky
+solve and 9 us for its eigen-decomposition, numpy.linalg's inv and eigh 8 and
+21 us on these machines (numpy's wrappers check types and set error states on
+every call).
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ RANK_RTOL = 1e-8
 def spd_inverse(a: np.ndarray) -> np.ndarray:
     """Inverse of a symmetric positive definite, well-conditioned matrix (symmetrised).
 
-    A matrix that is not (a non-finite state) gives NaN, which the controller's guard turns
-    into holding the last torque, as numpy's inverse would have."""
+    A matrix that is not positive definite (or not finite) gives NaN, which the controller's
+    guard turns into holding the last torque; nothing is raised inside the tick."""
     llt = eigenpy.LLT(a)
     if llt.info() != eigenpy.ComputationInfo.Success:
         return np.full(a.shape, np.nan)
@@ -69,8 +69,8 @@ def psd_pinv(
     with each other.
     """
     decomposition = eigenpy.SelfAdjointEigenSolver(a)  # reads the lower triangle
-    values = decomposition.eigenvalues().tolist()
-    vecs = decomposition.eigenvectors()  # at most 12 of them: plain floats beat numpy calls here
+    values = decomposition.eigenvalues().tolist()  # at most 12 of them: plain floats beat numpy calls here
+    vecs = decomposition.eigenvectors()
     s_max = max(values[-1], 1e-300)
     cut = RANK_RTOL * max(s_max, scale)
     # s^2 + lam^2 = max(s^2, (t s_max)^2): one maximum instead of the damping term.

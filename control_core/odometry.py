@@ -72,5 +72,6 @@ class WheelOdometry:
                 distance = (cx - lx) ** 2 + (cy - ly) ** 2
                 if distance < best:
                     best, vx, vy, self.slipping = distance, cx, cy, i
-        self.velocity = (vx, vy)
+        if math.isfinite(vx + vy):  # never keep a NaN as the reference of the next choice
+            self.velocity = (vx, vy)
         return tuple(row[0] * vx + row[1] * vy + row[2] * yaw_rate for row in b)

@@ -114,8 +114,8 @@ class ComTask(Task):
     offset of a yawing robot changes without any change in balance, and the
     controller would "balance" by spinning the base.
     The contact points are geometric, not material: each is fixed in the base
-    frame, and so is their centroid (the model's `support_centre` frame), so
-    Pinocchio gives its Jacobian and drift as those of a base point.
+    frame, and so is their centroid (the model's `support_centre` frame): its
+    Jacobian and drift are those of a base point, from the base's motion.
     Goal zero: the COM over the middle of the support triangle.
     """
 
@@ -135,7 +135,7 @@ class ComTask(Task):
         return super().reference(state, xdot + state.jacobian[:, 3:5] @ self.tilt_rate)
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        base = dyn.base
+        base = dyn.motion()
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = base.rotation
         px, py, pz = base.position
         wx, wy, wz = base.angular
@@ -206,6 +206,9 @@ class HandWorldTask(Task):
             drift=dyn.frame_drift(frame)[0],
         )
 
+    def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        return dyn.frame_position(dyn.cm.hand_frame).copy()
+
 
 class HandGuideTask(Task):
     """Guide mode: the hand point relative to the base, in base axes (3,), m.
@@ -222,7 +225,7 @@ class HandGuideTask(Task):
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         frame = dyn.cm.hand_frame
-        base = dyn.base
+        base = dyn.motion()
         rows = base.rotation
         # x depends on the joints only, so the free-flyer columns of J vanish; the joint columns
         # of J_base are zero, which leaves R^T J_hand there.
@@ -308,7 +311,7 @@ class BaseTask(Task):
         return np.array([-g.kp * ex - g.kv * vx, -g.kp * ey - g.kv * vy, -h.kp * epsi - h.kv * vpsi])
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        base = dyn.base
+        base = dyn.motion()
         (h0, h1), j_psi, _, psi_ddot, _ = dyn.heading()
         jacobian = np.zeros((3, dyn.nv))
         jacobian[:2, :3] = base.rotation[:2]  # the origin's world x, y velocity is R v_local

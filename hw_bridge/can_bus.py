@@ -81,7 +81,8 @@ class CopyingVirtualBus(VirtualBus):
     A frame's fields are immutable values except its data, which each copy gets afresh: all the
     deep copy protects. Everything else (the channel registry, the queues, timestamps, is_rx) is
     VirtualBus's, so these buses share channels with plain `virtual` ones, such as an independent
-    master's.
+    master's. Built directly, not through can.Bus: python-can's config files do not apply (the
+    topology says everything a virtual bus takes).
     """
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:

@@ -135,6 +135,12 @@ def test_malformed_feedback_holds_then_disables(standing):
     assert not command.enable.any(), "a fault that lasts disables every drive"
     quat_bad = dataclasses.replace(good, imu_quat=np.array([2.0, 0.0, 0.0, 0.0]))
     assert not core.tick(quat_bad)[1].valid
+    # A NaN gyro is malformed too: fed through, it spoiled the odometry's and the hand-force
+    # observer's memory for good (NaN torques every tick after).
+    gyro_bad = dataclasses.replace(good, imu_gyro=np.array([0.0, 0.0, np.nan]))
+    command, report = core.tick(gyro_bad)
+    assert not report.valid and np.all(np.isfinite(command.torque))
+    assert np.all(np.isfinite(core.estimator.wheels.velocity)) and np.all(np.isfinite(core.hand_force.force))
 
 
 def test_a_reported_drive_fault_disables_every_drive_until_it_clears(standing):

@@ -8,6 +8,7 @@ import pytest
 
 from control_core.constraints import ConstrainedDynamics
 from control_core.dynamics import RobotDynamics
+from control_core.errors import ControlError
 from control_core.tasks import NOMINAL_POSTURE, BaseTask, ComTask, Gains, HandGuideTask, HandWorldTask, PostureTask
 
 EPS = 1e-6
@@ -146,3 +147,6 @@ def test_coordinate_is_the_evaluated_coordinate(dyn, index):
         dyn.update(pin.neutral(dyn.model), np.zeros(dyn.nv))
         dyn.update_positions(q)  # the placements alone, as for ground-truth metrics
         assert np.allclose(task.coordinate(dyn), x, atol=1e-12)
+        if index != 3:  # the posture's J and drift are constants; every other task needs the motion terms
+            with pytest.raises(ControlError, match="update_positions"):
+                task.evaluate(dyn)
