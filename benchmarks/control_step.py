@@ -1,10 +1,12 @@
-"""Speed of one control step: `python benchmarks/control_step.py [--ticks N] [--scenario]`.
+"""Speed of one control step: `python benchmarks/control_step.py [--ticks N] [--passes P] [--scenario]`.
 
 Prints median and p99 of estimate + whole-body control on recorded bus
 feedback (the robot standing and then led by the hand on the flat), of
-Pinocchio's computeAllTerms on the same model (the floor any step pays), and,
-with --scenario, the realtime factor of an unpaced slope-guide run without the
-CAN bridge (benchmarks/bridge_cycle.py measures the bridge).
+Pinocchio's computeAllTerms on the same model (the floor any step pays), the
+fastest of --passes passes over the last 200 ticks (the least noisy figure on a
+shared machine; caches warm, so below the closed loop's cost), and, with
+--scenario, the realtime factor of an unpaced slope-guide run without the CAN
+bridge (benchmarks/bridge_cycle.py measures the bridge).
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=2000)
     parser.add_argument("--scenario", action="store_true", help="also run slope-guide unpaced")
+    parser.add_argument("--passes", type=int, default=15, help="passes over the last 200 ticks for the hot figure")
     args = parser.parse_args()
     cm = build_controller_model()
     frames, core = record_feedback(cm, args.ticks)
@@ -79,6 +82,15 @@ def main() -> None:
     print(f"  estimate:                           {percentiles(estimate)}")
     print(f"  control:                            {percentiles(control)}")
     print(f"pinocchio computeAllTerms (floor):    {percentiles(floor)}")
+    # The least noisy figure on a shared machine: the fastest of several passes over the same
+    # ticks (steal time and a neighbour's cache traffic only ever add), per tick.
+    passes = []
+    for _ in range(args.passes):
+        t0 = time.perf_counter()
+        for fb in frames[-200:]:
+            core.control(fb, core.estimate(fb))
+        passes.append((time.perf_counter() - t0) / len(frames[-200:]))
+    print(f"hot step, fastest of {args.passes} passes:     {min(passes) * 1e6:7.1f} us per tick (200 ticks a pass)")
     print(f"ratio step / floor (medians):         {np.median(step) / np.median(floor):.1f}")
     if args.scenario:
         from workstation.robot_link import LinkOptions
