@@ -58,11 +58,15 @@ class WheelOdometry:
 
     def wheel_speeds(self, measured: np.ndarray, yaw_rate: float) -> tuple[float, float, float]:
         """The wheel speeds (rad/s) of the estimated base motion, from the measured ones (3,) and the gyro's wz."""
-        b = self._b
-        y = [float(q) - row[2] * yaw_rate for q, row in zip(measured.tolist(), b, strict=True)]
+        # Written out for three wheels: this runs every tick, and generators cost more than the arithmetic.
+        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = self._b
+        q0, q1, q2 = measured.tolist()
+        y = (q0 - b02 * yaw_rate, q1 - b12 * yaw_rate, q2 - b22 * yaw_rate)
         (f00, f01, f02), (f10, f11, f12) = self._fit
         vx, vy = f00 * y[0] + f01 * y[1] + f02 * y[2], f10 * y[0] + f11 * y[1] + f12 * y[2]
-        residual = max(abs(yi - row[0] * vx - row[1] * vy) for yi, row in zip(y, b, strict=True))
+        residual = max(
+            abs(y[0] - b00 * vx - b01 * vy), abs(y[1] - b10 * vx - b11 * vy), abs(y[2] - b20 * vx - b21 * vy)
+        )
         self.slipping = None
         if residual > self.threshold:
             lx, ly = self.velocity
@@ -74,4 +78,8 @@ class WheelOdometry:
                     best, vx, vy, self.slipping = distance, cx, cy, i
         if math.isfinite(vx + vy):  # never keep a NaN as the reference of the next choice
             self.velocity = (vx, vy)
-        return tuple(row[0] * vx + row[1] * vy + row[2] * yaw_rate for row in b)
+        return (
+            b00 * vx + b01 * vy + b02 * yaw_rate,
+            b10 * vx + b11 * vy + b12 * yaw_rate,
+            b20 * vx + b21 * vy + b22 * yaw_rate,
+        )
