@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from control_core.backend import BusFeedback
 from control_core.constraints import ConstrainedDynamics
 from control_core.dynamics import RobotDynamics
 from control_core.errors import ConfigError
+from control_core.estimator import StateEstimator
 from control_core.odometry import SLIP_RESIDUAL, WheelOdometry
 
 
@@ -68,3 +70,42 @@ def test_bad_configuration_is_refused(twist_to_wheels):
         WheelOdometry(np.eye(2))
     with pytest.raises(ConfigError, match=r"residual_threshold = -1.0: expected a wheel speed > 0 rad/s"):
         WheelOdometry(twist_to_wheels, residual_threshold=-1.0)
+
+
+def _feedback(qdot: np.ndarray, yaw_rate: float) -> BusFeedback:
+    n = len(qdot)
+    return BusFeedback(
+        time_s=0.0,
+        position=np.zeros(n),
+        velocity=qdot,
+        torque=np.zeros(n),
+        enabled=np.ones(n, bool),
+        fault=np.zeros(n, bool),
+        imu_quat=np.array([1.0, 0.0, 0.0, 0.0]),
+        imu_gyro=np.array([0.0, 0.0, yaw_rate]),
+        imu_accel=np.zeros(3),
+    )
+
+
+def test_the_estimator_drives_the_base_with_the_rolling_wheels_only(controller_model, twist_to_wheels):
+    """A spinning wheel in the encoders: the estimated base velocity, the tick's wheel speeds (qdot_act, which the
+    hand-force observer reads) and the odometry follow the other two wheels and the gyro."""
+    cons = ConstrainedDynamics(RobotDynamics(controller_model))
+    estimator = StateEstimator(cons, 1e-3, np.zeros(3))
+    twist = np.array([0.4, 0.0, 0.2])
+    qdot = np.zeros(12)
+    qdot[0:3] = twist_to_wheels @ twist
+    qdot[5] = 0.3  # an arm joint moving: passed through as measured
+    estimator.update(_feedback(qdot, twist[2]))
+    spinning = qdot.copy()
+    spinning[1] += 30.0
+    state = estimator.update(_feedback(spinning, twist[2]))
+    assert estimator.wheels.slipping == 1
+    assert np.allclose(state.v[[0, 1, 5]], twist, atol=1e-12)
+    assert np.allclose(estimator.qdot_act, qdot, atol=1e-12)
+    assert np.allclose(estimator.position, 2e-3 * np.array([0.4, 0.0, 0.0]), atol=1e-12)
+    # Braked wheels are constraints: nothing of the wheels is estimated, and the odometry forgets.
+    cons.set_wheels_locked(True)
+    state = estimator.update(_feedback(spinning, 0.0))
+    assert estimator.wheels.slipping is None and estimator.wheels.velocity == (0.0, 0.0)
+    assert np.array_equal(estimator.qdot_act, spinning) and np.allclose(state.v[0:3], 0.0)
