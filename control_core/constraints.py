@@ -175,7 +175,7 @@ class ConstrainedDynamics:
         """
         s = self._state
         lag = s.normal_rows @ self._mass_unbar  # (3, 12)
-        base = s.normal_rows @ self.dyn.bias - lag @ (self.bias_acceleration - self.external_acceleration)
+        base = s.normal_rows @ self.dyn.bias - lag @ self.bias_columns[:, 0]  # w - phi* G^T f
         if self.external is not None:
             base = base - s.normal_rows @ self.external
         return base, s.normal_act - lag @ self.phi

@@ -25,11 +25,10 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 class Heading(NamedTuple):
-    """The base's heading on the floor: h (2 floats) unit, J_psi (nv,), psi_dot (rad/s), drift psi_ddot (rad/s^2),
-    and J_psi's free-flyer angular columns (3 floats; its only nonzero ones)."""
+    """The base's heading on the floor: h (2 floats) unit, psi_dot (rad/s), drift psi_ddot (rad/s^2), and
+    J_psi's free-flyer angular columns 3..5 (3 floats; the only nonzero ones of J_psi (nv,))."""
 
     h: tuple[float, float]
-    jacobian: np.ndarray
     rate: float
     drift: float
     angular_columns: tuple[float, float, float]
@@ -132,6 +131,13 @@ class RobotDynamics:
         """World rotation (3, 3) of the base."""
         return self._rotation
 
+    def heading_direction(self) -> tuple[float, float]:
+        """h (2 floats): the base x-axis projected on the floor, unit; from the placements alone
+        (valid after update_positions too; heading() adds the rate terms)."""
+        a, b, _ = self._rotation[:, 0].tolist()
+        rho = math.hypot(a, b)
+        return a / rho, b / rho
+
     def base_position(self) -> np.ndarray:
         return self.data.oMf[self._root_frame].translation
 
@@ -196,9 +202,5 @@ class RobotDynamics:
             gy_dot = -(dc * b + c * db) / rho2 - gy * k
             rho = math.sqrt(rho2)
             columns = (gx * a + gy * b + c, gx * r01 + gy * r11 + r21, gx * r02 + gy * r12 + r22)
-            jacobian = np.zeros(self.nv)
-            jacobian[3:6] = columns
-            self._heading = Heading(
-                (a / rho, b / rho), jacobian, gx * wx + gy * wy + wz, gx_dot * wx + gy_dot * wy, columns
-            )
+            self._heading = Heading((a / rho, b / rho), gx * wx + gy * wy + wz, gx_dot * wx + gy_dot * wy, columns)
         return self._heading

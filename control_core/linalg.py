@@ -31,10 +31,7 @@ def spd_inverse(a: np.ndarray) -> np.ndarray:
 
     A matrix that is not positive definite (or not finite) gives NaN, which the controller's
     guard turns into holding the last torque; nothing is raised inside the tick."""
-    llt = eigenpy.LLT(a)
-    if llt.info() != eigenpy.ComputationInfo.Success:
-        return np.full(a.shape, np.nan)
-    inv = llt.solve(_identity(len(a)))
+    inv = spd_solve(a, _identity(len(a)))
     return (inv + inv.T) * 0.5
 
 

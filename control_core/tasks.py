@@ -151,7 +151,7 @@ class ComTask(Task):
         dd0, dd1 = cvx - base.velocity[0] - ux, cvy - base.velocity[1] - uy
         dr0 = cax - base.drift[0] - (wy * uz - wz * uy)
         dr1 = cay - base.drift[1] - (wz * ux - wx * uz)
-        (h0, h1), _, psi_dot, psi_ddot, (g3, g4, g5) = dyn.heading()
+        (h0, h1), psi_dot, psi_ddot, (g3, g4, g5) = dyn.heading()
         x0, x1 = h0 * d0 + h1 * d1, h0 * d1 - h1 * d0  # x = H^T d
         y0, y1 = h0 * dd0 + h1 * dd1, h0 * dd1 - h1 * dd0  # H^T d_dot
         a0, a1 = h0 * dr0 + h1 * dr1, h0 * dr1 - h1 * dr0  # H^T d_ddot at zero joint acceleration
@@ -186,9 +186,7 @@ class ComTask(Task):
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
         d0, d1 = (dyn.com() - dyn.frame_position(dyn.cm.support_frame))[:2].tolist()
-        a, b, _ = dyn.base_rotation()[:, 0].tolist()
-        rho = math.hypot(a, b)
-        h0, h1 = a / rho, b / rho
+        h0, h1 = dyn.heading_direction()
         return np.array([h0 * d0 + h1 * d1, h0 * d1 - h1 * d0])
 
 
@@ -312,10 +310,10 @@ class BaseTask(Task):
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         base = dyn.motion()
-        (h0, h1), j_psi, _, psi_ddot, _ = dyn.heading()
+        (h0, h1), _, psi_ddot, j_psi = dyn.heading()
         jacobian = np.zeros((3, dyn.nv))
         jacobian[:2, :3] = base.rotation[:2]  # the origin's world x, y velocity is R v_local
-        jacobian[2] = j_psi
+        jacobian[2, 3:6] = j_psi  # J_psi, on the free flyer's angular columns
         px, py, _ = base.position
         return TaskState(
             np.array((px, py, math.atan2(h1, h0))), jacobian, np.array((base.drift[0], base.drift[1], psi_ddot))
@@ -323,8 +321,8 @@ class BaseTask(Task):
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
         px, py, _ = dyn.base_position().tolist()
-        rot = dyn.base_rotation()
-        return np.array((px, py, math.atan2(rot[1, 0], rot[0, 0])))
+        h0, h1 = dyn.heading_direction()
+        return np.array((px, py, math.atan2(h1, h0)))
 
 
 # The posture of DESIGN.md, the model's home: zero except the elbow at 90 degrees.
