@@ -87,6 +87,7 @@ class ConstrainedDynamics:
         rows = np.zeros((10, nv))
         rows[0, cm.hip_v], rows[0, cm.thorax_v] = 1.0, -1.0
         rows[1:7] = _contact_rows(cm)
+        self.contact_depth = _contact_depth(cm)
         rows[np.arange(7, 10), [w.v_index for w in cm.wheels]] = 1.0  # braked wheels: zero spin
         self._states = {
             False: self._lock_state(rows[:7], np.arange(self.n_act)),
@@ -190,6 +191,26 @@ class ConstrainedDynamics:
         phi = un_c @ a_inv @ un_c.T
         phi = (phi + phi.T) / 2
         return Projections(lambda_c, jbar_c, null_c, un_c, phi, a_inv @ un_c.T @ psd_pinv(phi)[0])
+
+
+def _contact_depth(cm) -> float:
+    """Distance (m) from the base origin down its z-axis to the plane the three wheels touch.
+
+    The contact rows put every contact point in one plane of the base; a model whose wheels
+    disagree on it is refused (ValueError).
+    """
+    model = cm.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, cm.neutral())
+    root = data.oMf[model.getFrameId("root")]
+    n = root.rotation[:, 2]
+    depths = [
+        wheel.radius - float(n @ (data.oMf[model.getFrameId(wheel.name)].translation - root.translation))
+        for wheel in cm.wheels
+    ]
+    if max(depths) - min(depths) > 1e-9:
+        raise ValueError(f"wheel contact depths {depths} m below the base origin: the wheels must touch one plane")
+    return depths[0]
 
 
 def _contact_rows(cm) -> np.ndarray:

@@ -38,7 +38,16 @@ from control_core.dynamics import RobotDynamics
 from control_core.estimator import EstimatedState, StateEstimator
 from control_core.hand_force import HandForceObserver
 from control_core.intent import HandMode, Intent, IntentBox
-from control_core.tasks import NOMINAL_POSTURE, BaseTask, ComTask, Gains, HandGuideTask, HandWorldTask, PostureTask
+from control_core.tasks import (
+    NOMINAL_POSTURE,
+    BaseTask,
+    ComTask,
+    Gains,
+    HandGuideTask,
+    HandWorldTask,
+    HeadingTask,
+    PostureTask,
+)
 from models.controller_model import ControllerModel
 
 ENABLE_RAMP_S = 0.3
@@ -150,6 +159,7 @@ class ControlCore:
         self.world_hand = HandWorldTask(np.zeros(3), intent.hand_gains)
         self.posture = PostureTask(NOMINAL_POSTURE, intent.posture_gains, self.dyn)
         self.base = BaseTask(np.zeros(3), Gains(0.0, intent.base_damping), intent.heading_gains)
+        self.heading = HeadingTask(np.zeros(1), intent.heading_gains)
         self._hand_mode = intent.hand_mode
         self._shaping_s: float | None = 0.0  # time spent shaping the arm; None once the hand task is on
         self._guide_rest = self.nominal_guide_offset  # the guide goal with no operator goal
@@ -201,14 +211,14 @@ class ControlCore:
             # An operator's pull on the hand turns the base unless its heading ranks above the
             # posture (seen: 90 degrees over slope-guide with the heading below it) and is strict.
             return [self.com, self.guide, self.base, self.posture]
-        # No pull to resist in goal mode, and the base above the posture tipped slope-goal at
-        # the goal's first motion (seen): the posture keeps its rank.
-        return [self.com, self.world_hand, self.posture, self.base]
+        # Goal mode: the posture brings the arm back under a moving goal by driving the base, so
+        # only the heading ranks above it (the whole base level there tipped slope-goal at the
+        # goal's first motion; the heading below it let the robot turn 95 degrees).
+        return [self.com, self.world_hand, self.heading, self.posture, self.base]
 
     def _select_tasks(self) -> None:
-        """The controller's levels for the current stage and hand mode, and whether the base holds its heading:
-        while the arm is shaped and in guide mode. (Held in goal mode, the heading left slope-goal's hand
-        10-12 cm from its goal at phase ends, 4-6 cm free.)"""
+        """The controller's levels for the current stage and hand mode, and whether the base level holds
+        its heading: while the arm is shaped and in guide mode (goal mode holds it in its own level)."""
         self.controller.tasks = self._tasks()
         self.base.hold_heading(self._shaping_s is not None or self._hand_mode is HandMode.GUIDE)
 
@@ -293,11 +303,12 @@ class ControlCore:
             (self.guide, intent.hand_gains),
             (self.world_hand, intent.hand_gains),
             (self.posture, intent.posture_gains),
+            (self.heading, intent.heading_gains),
         ):
             t.gains = _glided(t.gains, target.kp, target.kv, alpha)
         base = self.base
         base.gains = _glided(base.gains, PARK_KP if self._parked else 0.0, intent.base_damping, alpha)
-        # Goal mode has no pull to resist: there the heading is only damped, like the translation.
+        # In goal mode the heading task holds the heading; the base level (last) only damps it.
         heading = intent.heading_gains if self._hand_mode is HandMode.GUIDE else Gains(0.0, intent.base_damping)
         base.heading_gains = _glided(base.heading_gains, heading.kp, heading.kv, alpha)
         if intent.posture_mode is not self.controller.posture_mode:
@@ -416,10 +427,15 @@ class ControlCore:
             self._parked = False
         elif not self._parked and active and intent.base_enabled and self._still_s >= PARK_AFTER_S and not led:
             self._parked = True
-            self.base.set_goal(self.base.coordinate(self.dyn))
+            self._hold_base_here()
         if not (active and intent.base_enabled and self._ramp >= 1.0):
             # The heading is held from where the law takes the base over.
-            self.base.set_goal(self.base.coordinate(self.dyn))
+            self._hold_base_here()
+
+    def _hold_base_here(self) -> None:
+        here = self.base.coordinate(self.dyn)
+        self.base.set_goal(here)
+        self.heading.set_goal(here[2:])
 
     def _hold_base(self, fb: BusFeedback) -> ControlOutput:
         """Upper body off: no whole-body law; an enabled base only damps its wheels."""

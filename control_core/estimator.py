@@ -17,7 +17,15 @@
   (Roll and pitch rates stay zero, as the contact model has them: fed back,
   the gyro's pitch rate drove the hip against the base's rocking on its
   contacts until it tipped, filtered or not.)
-- base position: odometry, the integral of that base velocity.
+- base position: odometry. The wheels measure the motion of the contact level:
+  the base velocity of the contact model is, in truth, the velocity of the point
+  `contact_depth` below the base origin along the base's z-axis (the base pitches
+  about its contacts where the slope changes: at the ramp's foot the base origin,
+  one wheel radius above the ground, moves 1.4 cm less than that point over the
+  8 degrees, and slope-goal's hand, a world goal, missed it by as much). So that
+  point is integrated, and the origin is put `contact_depth` above it along the
+  IMU's z-axis: drift-free, where integrating the gyro's roll and pitch rates
+  would turn any bias of theirs into a drift.
 The estimator fills the shared RobotDynamics and ConstrainedDynamics for the
 tick, so the controller reuses everything it computed.
 """
@@ -50,7 +58,9 @@ class StateEstimator:
         self.dt = dt
         self._q_act = np.array([cm.q_index(j) for j in cm.actuated_joints])
         self._q_hip, self._q_thorax = cm.q_index("hip"), cm.q_index("thorax")
-        self.position = np.array(start_position, dtype=float)  # odometry, world, m
+        self.position = np.array(start_position, dtype=float)  # odometry of the base origin, world, m
+        self._depth = constraints.contact_depth
+        self._contact_point: np.ndarray | None = None  # under the origin, at the contact level, world, m
         self._q = cm.neutral()
         self.wheels = WheelOdometry(np.linalg.inv(constraints.wheels_to_planar_twist))
         # The actuated velocities (12,) rad/s of the last update: the encoders', the wheels' made
@@ -75,5 +85,9 @@ class StateEstimator:
         v[5] = yaw_rate
         self.dyn.update(q, v)
         self.cons.update()
-        self.position = self.position + self.dt * np.array(self.dyn.base.velocity)
+        normal = self.dyn.base_rotation()[:, 2]
+        if self._contact_point is None:  # the start position is the origin's
+            self._contact_point = self.position - self._depth * normal
+        self._contact_point = self._contact_point + self.dt * np.array(self.dyn.base.velocity)
+        self.position = self._contact_point + self._depth * normal
         return EstimatedState(q=q.copy(), v=v)

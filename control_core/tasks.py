@@ -325,5 +325,34 @@ class BaseTask(Task):
         return np.array((px, py, math.atan2(h1, h0)))
 
 
+class HeadingTask(Task):
+    """The base's heading psi (rad), (1,): BaseTask's third row as a level of its own.
+
+    Goal mode needs it apart: the posture can only bring the arm back under a
+    moving world goal by driving the base, so a base level above the posture
+    must leave the translation free (seen: the whole base level there tipped
+    slope-goal at the goal's first motion), while a heading left to the levels
+    below it turned the robot 95 degrees over slope-goal.
+    """
+
+    name, dim = "heading", 1
+    singular_threshold = 1e-4
+
+    def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
+        g = self.gains
+        error = math.remainder(float(state.x[0] - self.goal[0]), math.tau)  # the short way round
+        return np.array((-g.kp * error - g.kv * float(xdot[0] - self.goal_velocity[0]),))
+
+    def evaluate(self, dyn: RobotDynamics) -> TaskState:
+        (h0, h1), _, psi_ddot, j_psi = dyn.heading()
+        jacobian = np.zeros((1, dyn.nv))
+        jacobian[0, 3:6] = j_psi
+        return TaskState(np.array((math.atan2(h1, h0),)), jacobian, np.array((psi_ddot,)))
+
+    def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        h0, h1 = dyn.heading_direction()
+        return np.array((math.atan2(h1, h0),))
+
+
 # The posture of DESIGN.md, the model's home: zero except the elbow at 90 degrees.
 NOMINAL_POSTURE = np.array([HOME_JOINTS.get(j, 0.0) for j in PostureTask.JOINTS])

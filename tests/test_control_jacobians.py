@@ -9,7 +9,16 @@ import pytest
 from control_core.constraints import ConstrainedDynamics
 from control_core.dynamics import RobotDynamics
 from control_core.errors import ControlError
-from control_core.tasks import NOMINAL_POSTURE, BaseTask, ComTask, Gains, HandGuideTask, HandWorldTask, PostureTask
+from control_core.tasks import (
+    NOMINAL_POSTURE,
+    BaseTask,
+    ComTask,
+    Gains,
+    HandGuideTask,
+    HandWorldTask,
+    HeadingTask,
+    PostureTask,
+)
 
 EPS = 1e-6
 
@@ -37,6 +46,7 @@ def make_tasks(dyn):
         HandGuideTask(np.zeros(3), g),
         PostureTask(NOMINAL_POSTURE, g, dyn),
         BaseTask(np.zeros(3), g),
+        HeadingTask(np.zeros(1), g),
     ]
 
 
@@ -45,7 +55,10 @@ def evaluate_at(dyn, task, q, v):
     return task.evaluate(dyn)
 
 
-@pytest.mark.parametrize("index", range(5), ids=["com", "hand_world", "hand_guide", "posture", "base"])
+TASK_IDS = ["com", "hand_world", "hand_guide", "posture", "base", "heading"]
+
+
+@pytest.mark.parametrize("index", range(len(TASK_IDS)), ids=TASK_IDS)
 def test_task_jacobian_and_drift_by_finite_differences(dyn, index):
     task = make_tasks(dyn)[index]
     model = dyn.model
@@ -136,7 +149,7 @@ def test_constraint_rows_are_constant_and_their_drift_is_zero(dyn):
         assert np.allclose(cons.drift, 0.0) and np.allclose((plus - minus) / (2 * EPS), 0.0, atol=1e-6)
 
 
-@pytest.mark.parametrize("index", range(5), ids=["com", "hand_world", "hand_guide", "posture", "base"])
+@pytest.mark.parametrize("index", range(len(TASK_IDS)), ids=TASK_IDS)
 def test_coordinate_is_the_evaluated_coordinate(dyn, index):
     task = make_tasks(dyn)[index]
     rng = np.random.default_rng(30 + index)

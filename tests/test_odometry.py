@@ -72,7 +72,7 @@ def test_bad_configuration_is_refused(twist_to_wheels):
         WheelOdometry(twist_to_wheels, residual_threshold=-1.0)
 
 
-def _feedback(qdot: np.ndarray, yaw_rate: float) -> BusFeedback:
+def _feedback(qdot: np.ndarray, yaw_rate: float, quat: np.ndarray | None = None) -> BusFeedback:
     n = len(qdot)
     return BusFeedback(
         time_s=0.0,
@@ -81,7 +81,7 @@ def _feedback(qdot: np.ndarray, yaw_rate: float) -> BusFeedback:
         torque=np.zeros(n),
         enabled=np.ones(n, bool),
         fault=np.zeros(n, bool),
-        imu_quat=np.array([1.0, 0.0, 0.0, 0.0]),
+        imu_quat=np.array([1.0, 0.0, 0.0, 0.0]) if quat is None else quat,
         imu_gyro=np.array([0.0, 0.0, yaw_rate]),
         imu_accel=np.zeros(3),
     )
@@ -109,3 +109,19 @@ def test_the_estimator_drives_the_base_with_the_rolling_wheels_only(controller_m
     state = estimator.update(_feedback(spinning, 0.0))
     assert estimator.wheels.slipping is None and estimator.wheels.velocity == (0.0, 0.0)
     assert np.array_equal(estimator.qdot_act, spinning) and np.allclose(state.v[0:3], 0.0)
+
+
+def test_the_odometry_follows_the_origin_when_the_base_pitches_on_its_contacts(controller_model):
+    """Where the slope changes the base pitches about its contacts, the wheels still. The contact level does not
+    move, the base origin `contact_depth` above it does: the odometry must follow it (the contact model alone
+    left the base 1.4 cm behind over the ramp's 8 degree foot)."""
+    cons = ConstrainedDynamics(RobotDynamics(controller_model))
+    depth = cons.contact_depth
+    assert depth == pytest.approx(controller_model.wheels[0].radius)  # the origin sits in the axle plane
+    estimator = StateEstimator(cons, 1e-3, np.zeros(3))
+    still = np.zeros(12)
+    for pitch in np.linspace(0.0, -np.radians(8.0), 50):  # up the ramp: about -y
+        estimator.update(_feedback(still, 0.0, np.array([np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0])))
+    normal = np.array([np.sin(pitch), 0.0, np.cos(pitch)])  # the base z-axis, rotated about y by `pitch`
+    assert np.allclose(estimator.position, depth * (normal - [0.0, 0.0, 1.0]), atol=1e-12)
+    assert abs(estimator.position[0]) > 0.01  # the 1.4 cm that matter

@@ -20,6 +20,11 @@ from workstation.scenarios import ScenarioError, ScenarioRun, metrics, operator,
 COM_BOUND_M = 0.012
 WHEEL_OFF_BOUND_S = 0.2
 SLIP_BOUND_MPS = 0.03
+# Goal mode over the same transition, measured: the heading turned 13 deg at most (the hand task above it uses
+# the yaw too; 35 deg with the heading left below the posture), the odometry ended 0.82 cm off (1.9 cm taking the
+# contact level for the origin), the hand 1.0 cm from its goal.
+HEADING_BOUND_DEG = 20.0
+ODOMETRY_BOUND_M = 0.012
 
 
 @pytest.fixture(scope="module")
@@ -56,6 +61,39 @@ def test_guided_over_the_flat_to_ramp_transition_keeps_balance(transition_run):
     assert a["biart"].max() <= 1e-3
     assert np.all(np.isfinite(a["tau"])) and all(a["enable"][-1])
     assert not metrics(run, "slope-guide")["tipped"]
+
+
+@pytest.fixture(scope="module")
+def goal_transition_run():
+    """The same course in goal mode: the world hand goal led at 0.35 m/s until the front wheels are on the ramp."""
+    with ScenarioRun("slope8", start_x=0.5) as run:
+        run.intents.update(upper_body_enabled=True, base_enabled=True, hand_mode=HandMode.GOAL)
+        run.phase("settle")
+        run.run_until(lambda: run.core.arm_shaped)
+        run.wait(0.5)
+        path, operate = operator(run, 0.35, HandMode.GOAL)
+        path.direction = 1
+        run.phase("lead up")
+        run.run_until(lambda: run.world.data.qpos[0] >= run.terrain.ramp_start_x + 0.3, operate)
+        path.direction = 0
+        run.phase("pause")
+        run.wait(1.0, operate)
+        run.phase("end")
+    return run
+
+
+def test_goal_mode_holds_the_heading_and_reaches_the_goal_over_the_transition(goal_transition_run):
+    """The hand reaches a world goal by driving the base, not by turning it (the heading left to the levels below
+    the posture turned the robot 35 degrees by the ramp's foot and 95 over slope-goal), and the odometry carries the
+    base origin over the foot (taken as the contact level, it was 1.4 cm off the origin there)."""
+    run = goal_transition_run
+    a = run.rec.arrays()
+    m = metrics(run, "slope-goal")
+    assert m["heading_change_max_deg"] <= HEADING_BOUND_DEG
+    assert m["com_error_max_m"] <= COM_BOUND_M and not m["tipped"]
+    assert np.linalg.norm(a["hand"][-1] - a["grip"][-1]) <= 0.02  # the issue's bound at the end of a phase
+    odometry = np.linalg.norm(a["q_est"][-1, 0:2] - a["qpos"][-1, 0:2])
+    assert odometry <= ODOMETRY_BOUND_M
 
 
 def test_outputs_are_written(transition_run, tmp_path):

@@ -292,6 +292,7 @@ def metrics(run: ScenarioRun, name: str) -> dict:
         "deadline_miss_ratio": stats.miss_ratio,
         "realtime_factor": run.realtime_factor(),
         "base_drift_m": float(np.linalg.norm(a["qpos"][driven][-1, 0:2] - a["qpos"][driven][0, 0:2])),
+        "heading_change_max_deg": heading_change_max_deg(a["qpos"][driven]),
         # tilt of the base z-axis from the vertical: cos(tilt) = 1 - 2 (qx^2 + qy^2)
         "max_tilt_deg": float(
             np.degrees(np.arccos(np.clip(1 - 2 * np.sum(a["qpos"][:, 4:6] ** 2, axis=1), -1, 1))).max()
@@ -311,6 +312,13 @@ def metrics(run: ScenarioRun, name: str) -> dict:
         err = np.linalg.norm(a["hand"] - a["grip"], axis=1)
         m["hand_goal_error_at_phase_ends_m"] = [float(err[np.searchsorted(t, e) - 1]) for e in ends]
     return m
+
+
+def heading_change_max_deg(qpos: np.ndarray) -> float:
+    """Largest turn (deg) of the base's heading (MuJoCo truth, qpos rows (k, nq)) from the first row's."""
+    w, x, y, z = qpos[:, 3:7].T
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return float(np.degrees(np.abs(np.remainder(yaw - yaw[0] + np.pi, 2 * np.pi) - np.pi)).max())
 
 
 def write_outputs(run: ScenarioRun, m: dict, out: Path) -> None:
