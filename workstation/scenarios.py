@@ -225,15 +225,16 @@ def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> None:
     run.phase("end")
 
 
-def slope_guide(speed: float, link: LinkOptions = BRIDGE) -> ScenarioRun:
-    with ScenarioRun("slope8", link=link) as run:
+def slope_guide(speed: float, link: LinkOptions = BRIDGE, start_x: float = 0.0) -> ScenarioRun:
+    """start_x: m, the base's start along world x (benchmarks/scenario_spread.py shifts it a little)."""
+    with ScenarioRun("slope8", start_x, link) as run:
         _power_up(run)
         _lead(run, speed, HandMode.GUIDE)
     return run
 
 
-def slope_goal(speed: float, link: LinkOptions = BRIDGE) -> ScenarioRun:
-    with ScenarioRun("slope8", link=link) as run:
+def slope_goal(speed: float, link: LinkOptions = BRIDGE, start_x: float = 0.0) -> ScenarioRun:
+    with ScenarioRun("slope8", start_x, link) as run:
         run.intents.update(hand_mode=HandMode.GOAL)
         _power_up(run)
         _lead(run, speed, HandMode.GOAL)
