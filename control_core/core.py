@@ -1,7 +1,8 @@
 """One control tick: bus feedback in, drive commands out (estimate, then control).
 
 ControlCore owns the controller model's workspace, the estimator, the tasks
-(COM > hand > posture > base damping) and the controller, and turns the
+(COM > hand > base > posture in guide mode, COM > hand > heading > posture >
+base damping in goal mode) and the controller, and turns the
 operator's Intent into drive commands without jumps:
 - enabling the upper body ramps its torque in over ENABLE_RAMP_S while every
   task goal follows the measured coordinate (the law only holds and damps);
@@ -9,7 +10,9 @@ operator's Intent into drive commands without jumps:
   load from their brakes to the drives in one tick (the hold torque the brakes
   were carrying, so nothing moves). Disabling or an e-stop drops the torque at
   once: the drives' brakes and dynamic braking take over;
-- hand goals move at most GOAL_SPEED toward a new goal, gains glide to new
+- hand goals move at most GOAL_SPEED toward their target (in goal mode: a
+  target led continuously; one that jumps is glided to at GOAL_JUMP_SPEED);
+  gains glide to new
   values with time constant GAIN_TAU_S, and a change of hand mode starts the
   new task at the hand's current coordinate, and the torque blends from the old
   law's over CROSSFADE_S (the same for a change of posture law);
@@ -53,6 +56,12 @@ from models.controller_model import ControllerModel
 ENABLE_RAMP_S = 0.3
 # How fast task goals follow their targets (and glide in after enabling).
 GOAL_SPEED = 0.5  # m/s, hand
+# A hand goal that jumps glides at GOAL_JUMP_SPEED (ControlCore._hand_goal_speed). In goal mode the base
+# must drive the whole way: gliding at 0.5 m/s, a 0.35 m jump drove it to 0.87 m/s and the stop at the
+# goal tipped it; at 0.25 m/s no jump from 0.25 to 0.5 m did.
+GOAL_JUMP_SPEED = 0.25  # m/s
+TARGET_RATE_TAU_S = 0.2  # s, the low-pass of the operator's target rate
+TARGET_RATE_MARGIN = 1.25  # a led target is followed at up to this times its rate (at most GOAL_SPEED)
 COM_GOAL_SPEED = 0.1  # m/s
 POSTURE_GOAL_SPEED = 1.0  # rad/s (norm over the 9 joints)
 # After enabling, the arm is shaped first: the hand task joins once the posture is within
@@ -163,6 +172,9 @@ class ControlCore:
         self._hand_mode = intent.hand_mode
         self._shaping_s: float | None = 0.0  # time spent shaping the arm; None once the hand task is on
         self._guide_rest = self.nominal_guide_offset  # the guide goal with no operator goal
+        self._last_hand_target: np.ndarray | None = None  # the operator's hand target of the last tick
+        self._target_rate = 0.0  # its rate, m/s, low-passed
+        self._target_rate_weight = 1.0 - math.exp(-dt / TARGET_RATE_TAU_S)
         self._glided_s = 0.0  # how long the posture goal has been at the nominal while shaping
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
@@ -254,7 +266,7 @@ class ControlCore:
             hand_target = self._guide_rest if self._hand_mode is HandMode.GUIDE else self._held_world_goal
         for task, target, speed in (
             (self.com, np.zeros(2), COM_GOAL_SPEED),
-            (hand, hand_target, GOAL_SPEED),
+            (hand, hand_target, self._hand_goal_speed(hand_target, switched)),
             (self.posture, NOMINAL_POSTURE, POSTURE_GOAL_SPEED),
         ):
             step = target - task.goal
@@ -266,6 +278,26 @@ class ControlCore:
             elif dist > 0.0:  # COM and posture only glide to fixed targets after enabling
                 task.set_goal(goal)
         self._glide_gains(intent)
+
+    def _hand_goal_speed(self, target: np.ndarray, switched: bool) -> float:
+        """How fast (m/s) the hand goal may move toward the operator's target this tick.
+
+        In goal mode a target led continuously is followed at up to GOAL_SPEED, and one that jumps (a
+        click far from the hand) is glided to at GOAL_JUMP_SPEED. The target's own rate, capped at
+        GOAL_SPEED and low-passed over TARGET_RATE_TAU_S, tells the two apart: a jump is one tick's
+        spike. A guide-mode target is an offset from the base: a jump of it moves the arm, not the
+        base, and goes at GOAL_SPEED.
+        """
+        last = self._last_hand_target
+        self._last_hand_target = target
+        if self._hand_mode is HandMode.GUIDE:
+            return GOAL_SPEED
+        if last is None or switched:
+            return GOAL_JUMP_SPEED
+        move = target - last
+        rate = min(math.sqrt(move @ move) / self.dt, GOAL_SPEED)
+        self._target_rate += self._target_rate_weight * (rate - self._target_rate)
+        return min(GOAL_SPEED, max(GOAL_JUMP_SPEED, TARGET_RATE_MARGIN * self._target_rate))
 
     def _shape_arm(self, hand: HandGuideTask | HandWorldTask) -> None:
         """While the posture glides to its nominal, the hand goal follows the hand; then the hand task joins."""

@@ -69,8 +69,11 @@ class StateEstimator:
 
     def update(self, fb: BusFeedback) -> EstimatedState:
         q = self._q
-        q[0:3] = self.position
         w, x, y, z = fb.imu_quat
+        normal = np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)))  # the base z-axis
+        if self._contact_point is None:  # the start position is the origin's
+            self._contact_point = self.position - self._depth * normal
+        q[0:3] = self._contact_point + self._depth * normal
         q[3:7] = (x, y, z, w)
         q[self._q_act] = fb.position
         q[self._q_thorax] = q[self._q_hip]
@@ -85,9 +88,6 @@ class StateEstimator:
         v[5] = yaw_rate
         self.dyn.update(q, v)
         self.cons.update()
-        normal = self.dyn.base_rotation()[:, 2]
-        if self._contact_point is None:  # the start position is the origin's
-            self._contact_point = self.position - self._depth * normal
         self._contact_point = self._contact_point + self.dt * np.array(self.dyn.base.velocity)
-        self.position = self._contact_point + self._depth * normal
+        self.position = self._contact_point + self._depth * normal  # for the next tick, at this tilt
         return EstimatedState(q=q.copy(), v=v)

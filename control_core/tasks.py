@@ -69,7 +69,7 @@ class Task(ABC):
         self.gains = gains
 
     def _checked_goal(self, goal: np.ndarray) -> np.ndarray:
-        goal = np.asarray(goal, dtype=float)
+        goal = np.array(goal, dtype=float)  # a copy: the caller's array stays the caller's
         if goal.shape != (self.dim,) or not math.isfinite(goal.sum()):  # a sum is finite iff every term is
             raise ConfigError(f"{self.name} goal", goal.tolist(), f"{self.dim} finite numbers")
         return goal
@@ -304,25 +304,21 @@ class BaseTask(Task):
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
         ex, ey, epsi = (state.x - self.goal).tolist()
         vx, vy, vpsi = (xdot - self.goal_velocity).tolist()
-        g, h = self.gains, self.heading_gains
-        epsi = math.remainder(epsi, math.tau)
-        return np.array([-g.kp * ex - g.kv * vx, -g.kp * ey - g.kv * vy, -h.kp * epsi - h.kv * vpsi])
+        g = self.gains
+        return np.array([-g.kp * ex - g.kv * vx, -g.kp * ey - g.kv * vy, _heading_pd(epsi, vpsi, self.heading_gains)])
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         base = dyn.motion()
-        (h0, h1), _, psi_ddot, j_psi = dyn.heading()
+        psi, j_psi, psi_ddot = _heading_row(dyn)
         jacobian = np.zeros((3, dyn.nv))
         jacobian[:2, :3] = base.rotation[:2]  # the origin's world x, y velocity is R v_local
-        jacobian[2, 3:6] = j_psi  # J_psi, on the free flyer's angular columns
+        jacobian[2, 3:6] = j_psi
         px, py, _ = base.position
-        return TaskState(
-            np.array((px, py, math.atan2(h1, h0))), jacobian, np.array((base.drift[0], base.drift[1], psi_ddot))
-        )
+        return TaskState(np.array((px, py, psi)), jacobian, np.array((base.drift[0], base.drift[1], psi_ddot)))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
         px, py, _ = dyn.base_position().tolist()
-        h0, h1 = dyn.heading_direction()
-        return np.array((px, py, math.atan2(h1, h0)))
+        return np.array((px, py, _heading_angle(dyn)))
 
 
 class HeadingTask(Task):
@@ -339,19 +335,34 @@ class HeadingTask(Task):
     singular_threshold = 1e-4
 
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
-        g = self.gains
-        error = math.remainder(float(state.x[0] - self.goal[0]), math.tau)  # the short way round
-        return np.array((-g.kp * error - g.kv * float(xdot[0] - self.goal_velocity[0]),))
+        error, rate = float(state.x[0] - self.goal[0]), float(xdot[0] - self.goal_velocity[0])
+        return np.array((_heading_pd(error, rate, self.gains),))
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        (h0, h1), _, psi_ddot, j_psi = dyn.heading()
+        psi, j_psi, psi_ddot = _heading_row(dyn)
         jacobian = np.zeros((1, dyn.nv))
         jacobian[0, 3:6] = j_psi
-        return TaskState(np.array((math.atan2(h1, h0),)), jacobian, np.array((psi_ddot,)))
+        return TaskState(np.array((psi,)), jacobian, np.array((psi_ddot,)))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
-        h0, h1 = dyn.heading_direction()
-        return np.array((math.atan2(h1, h0),))
+        return np.array((_heading_angle(dyn),))
+
+
+def _heading_angle(dyn: RobotDynamics) -> float:
+    """psi (rad) from the placements alone."""
+    h0, h1 = dyn.heading_direction()
+    return math.atan2(h1, h0)
+
+
+def _heading_row(dyn: RobotDynamics) -> tuple[float, tuple[float, float, float], float]:
+    """psi (rad), J_psi on the free flyer's angular columns (3 floats) and the drift psi_ddot (rad/s^2)."""
+    (h0, h1), _, psi_ddot, j_psi = dyn.heading()
+    return math.atan2(h1, h0), j_psi, psi_ddot
+
+
+def _heading_pd(error: float, rate_error: float, gains: Gains) -> float:
+    """The heading's PD acceleration (rad/s^2), the error taken the short way round."""
+    return -gains.kp * math.remainder(error, math.tau) - gains.kv * rate_error
 
 
 # The posture of DESIGN.md, the model's home: zero except the elbow at 90 degrees.

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from control_core.core import FAULT_HOLD_S, GOAL_SPEED, ControlCore
+from control_core.core import FAULT_HOLD_S, GOAL_JUMP_SPEED, GOAL_SPEED, ControlCore
 from control_core.errors import ConfigError
 from control_core.intent import HandMode, IntentBox
 from control_core.tasks import Gains
@@ -167,3 +167,49 @@ def test_the_hand_force_is_estimated_on_the_simulated_robot_in_guide_mode_only(s
     box.update(hand_mode=HandMode.GOAL)
     reports = [step(core, backend) for _ in range(100)]
     assert np.array_equal(reports[-1].hand_force, np.zeros(3))
+
+
+def _tilt_deg(world) -> float:
+    x, y = world.data.qpos[4:6]
+    return float(np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0))))
+
+
+@pytest.mark.parametrize("dx", [0.25, 0.35, 0.5])
+def test_goal_mode_takes_a_jump_of_the_hand_goal_without_tipping(standing, dx):
+    """An operator drops the world hand goal dx ahead of the hand (a click in the UI) and then back: the base
+    drives there and back upright, and the hand ends at each goal. (Seen: a heading level above the posture, with
+    the goal gliding at 0.5 m/s, tipped the robot at 0.35, 0.38, 0.4 and 0.5 m: it drove the base to 0.87 m/s.)"""
+    world, backend, box, core, _ = standing
+    box.update(hand_mode=HandMode.GOAL)
+    step(core, backend)
+    hand = core.world_hand.coordinate(core.dyn)
+    tilt = 0.0
+    for goal in (hand + np.array([dx, 0.0, 0.0]), hand):
+        box.update(hand_goal=goal)
+        for _ in range(3000):
+            report = step(core, backend)
+            tilt = max(tilt, _tilt_deg(world))
+        assert np.linalg.norm(report.hand_error) < 0.02
+    assert tilt < 5.0
+
+
+def test_a_led_hand_goal_is_followed_and_a_jump_glides(standing):
+    """The goal follows a target led at 0.45 m/s within a few cm, but glides to a jumped one at GOAL_JUMP_SPEED."""
+    _, backend, box, core, _ = standing
+    box.update(hand_mode=HandMode.GOAL)
+    step(core, backend)
+    start = core.world_hand.coordinate(core.dyn)
+    box.update(hand_goal=start + np.array([0.3, 0.0, 0.0]))
+    for _ in range(200):
+        step(core, backend)
+    moved = np.linalg.norm(core.world_hand.goal - start)
+    assert moved == pytest.approx(GOAL_JUMP_SPEED * 0.2, abs=2e-3)
+    for _ in range(2000):  # let it arrive and settle
+        step(core, backend)
+    here = core.world_hand.goal.copy()
+    for k in range(1, 1001):  # led away at 0.45 m/s
+        box.update(hand_goal=here + np.array([0.0, 0.45 * k * DT, 0.0]))
+        step(core, backend)
+    lag = np.linalg.norm(here + np.array([0.0, 0.45, 0.0]) - core.world_hand.goal)
+    assert lag < 0.03
+    assert GOAL_JUMP_SPEED < 0.45 <= GOAL_SPEED

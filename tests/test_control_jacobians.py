@@ -18,6 +18,7 @@ from control_core.tasks import (
     HandWorldTask,
     HeadingTask,
     PostureTask,
+    TaskState,
 )
 
 EPS = 1e-6
@@ -163,3 +164,14 @@ def test_coordinate_is_the_evaluated_coordinate(dyn, index):
         if index != 3:  # the posture's J and drift are constants; every other task needs the motion terms
             with pytest.raises(ControlError, match="update_positions"):
                 task.evaluate(dyn)
+
+
+def test_the_heading_is_held_the_short_way_round(dyn):
+    """A heading just past +pi held at just below it: a small error, whichever task holds it."""
+    g = Gains(10.0, 0.0)
+    goal, psi = np.pi - 0.01, -np.pi + 0.01  # 0.02 rad apart across the wrap
+    heading = HeadingTask(np.array([goal]), g)
+    base = BaseTask(np.array([0.0, 0.0, goal]), Gains(0.0, 0.0), g)
+    a = heading.reference(TaskState(np.array([psi]), np.zeros((1, dyn.nv)), np.zeros(1)), np.zeros(1))
+    b = base.reference(TaskState(np.array([0.0, 0.0, psi]), np.zeros((3, dyn.nv)), np.zeros(3)), np.zeros(3))
+    assert a[0] == pytest.approx(-10.0 * 0.02) and b[2] == pytest.approx(-10.0 * 0.02)

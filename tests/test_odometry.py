@@ -118,10 +118,19 @@ def test_the_odometry_follows_the_origin_when_the_base_pitches_on_its_contacts(c
     cons = ConstrainedDynamics(RobotDynamics(controller_model))
     depth = cons.contact_depth
     assert depth == pytest.approx(controller_model.wheels[0].radius)  # the origin sits in the axle plane
-    estimator = StateEstimator(cons, 1e-3, np.zeros(3))
+    start = np.array([0.3, -0.2, 0.1])
+    estimator = StateEstimator(cons, 1e-3, start)
     still = np.zeros(12)
-    for pitch in np.linspace(0.0, -np.radians(8.0), 50):  # up the ramp: about -y
-        estimator.update(_feedback(still, 0.0, np.array([np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0])))
-    normal = np.array([np.sin(pitch), 0.0, np.cos(pitch)])  # the base z-axis, rotated about y by `pitch`
-    assert np.allclose(estimator.position, depth * (normal - [0.0, 0.0, 1.0]), atol=1e-12)
-    assert abs(estimator.position[0]) > 0.01  # the 1.4 cm that matter
+
+    def normal(pitch: float) -> np.ndarray:  # the base z-axis, rotated about y by `pitch`
+        return np.array([np.sin(pitch), 0.0, np.cos(pitch)])
+
+    first, last = np.radians(2.0), -np.radians(8.0)  # already pitched at the start; then up the ramp
+    for k, pitch in enumerate(np.linspace(first, last, 50)):
+        state = estimator.update(_feedback(still, 0.0, np.array([np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0])))
+        if k == 0:
+            assert np.allclose(state.q[0:3], start, atol=1e-12)  # the start position is the origin's
+        # the tick's model puts the origin at the tick's tilt
+        assert np.allclose(state.q[0:3], estimator.position, atol=1e-12)
+    assert np.allclose(estimator.position, start + depth * (normal(last) - normal(first)), atol=1e-12)
+    assert abs(estimator.position[0] - start[0]) > 0.01  # the 1.7 cm that matter

@@ -316,10 +316,11 @@ def metrics(run: ScenarioRun, name: str) -> dict:
 
 
 def heading_change_max_deg(qpos: np.ndarray) -> float:
-    """Largest turn (deg) of the base's heading (MuJoCo truth, qpos rows (k, nq)) from the first row's."""
+    """Largest turn (deg) of the base's heading (MuJoCo truth, qpos rows (k, nq)) from the first row's,
+    unwrapped (a turn of 270 degrees reads 270)."""
     w, x, y, z = qpos[:, 3:7].T
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return float(np.degrees(np.abs(np.remainder(yaw - yaw[0] + np.pi, 2 * np.pi) - np.pi)).max())
+    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return float(np.degrees(np.abs(yaw - yaw[0])).max())
 
 
 def write_outputs(run: ScenarioRun, m: dict, out: Path) -> None:
