@@ -60,6 +60,7 @@ GOAL_SPEED = 0.5  # m/s, hand
 # must drive the whole way: gliding at 0.5 m/s, a 0.35 m jump drove it to 0.87 m/s and the stop at the
 # goal tipped it; at 0.25 m/s no jump from 0.25 to 0.5 m did.
 GOAL_JUMP_SPEED = 0.25  # m/s
+GOAL_JUMP_DISTANCE = 0.05  # m in one update: a jump (a drag at 0.5 m/s updated at 30 Hz moves 1.7 cm)
 TARGET_RATE_TAU_S = 0.2  # s, the low-pass of the operator's target rate
 TARGET_RATE_MARGIN = 1.25  # a led target is followed at up to this times its rate (at most GOAL_SPEED)
 COM_GOAL_SPEED = 0.1  # m/s
@@ -283,10 +284,11 @@ class ControlCore:
         """How fast (m/s) the hand goal may move toward the operator's target this tick.
 
         In goal mode a target led continuously is followed at up to GOAL_SPEED, and one that jumps (a
-        click far from the hand) is glided to at GOAL_JUMP_SPEED. The target's own rate, capped at
-        GOAL_SPEED and low-passed over TARGET_RATE_TAU_S, tells the two apart: a jump is one tick's
-        spike. A guide-mode target is an offset from the base: a jump of it moves the arm, not the
-        base, and goes at GOAL_SPEED.
+        click far from the hand: more than GOAL_JUMP_DISTANCE at once) is glided to at GOAL_JUMP_SPEED.
+        A led target's speed is its rate low-passed over TARGET_RATE_TAU_S, so a target updated at a
+        UI's rate (a step every 30 ms, zero between) reads at its mean speed; a jump resets it. A
+        guide-mode target is an offset from the base: a jump of it moves the arm, not the base, and
+        goes at GOAL_SPEED.
         """
         last = self._last_hand_target
         self._last_hand_target = target
@@ -295,8 +297,11 @@ class ControlCore:
         if last is None or switched:
             return GOAL_JUMP_SPEED
         move = target - last
-        rate = min(math.sqrt(move @ move) / self.dt, GOAL_SPEED)
-        self._target_rate += self._target_rate_weight * (rate - self._target_rate)
+        distance = math.sqrt(move @ move)
+        if distance > GOAL_JUMP_DISTANCE:
+            self._target_rate = 0.0
+        else:
+            self._target_rate += self._target_rate_weight * (distance / self.dt - self._target_rate)
         return min(GOAL_SPEED, max(GOAL_JUMP_SPEED, TARGET_RATE_MARGIN * self._target_rate))
 
     def _shape_arm(self, hand: HandGuideTask | HandWorldTask) -> None:

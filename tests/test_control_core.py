@@ -193,8 +193,10 @@ def test_goal_mode_takes_a_jump_of_the_hand_goal_without_tipping(standing, dx):
     assert tilt < 5.0
 
 
-def test_a_led_hand_goal_is_followed_and_a_jump_glides(standing):
-    """The goal follows a target led at 0.45 m/s within a few cm, but glides to a jumped one at GOAL_JUMP_SPEED."""
+@pytest.mark.parametrize("update_hz", [1000, 30])
+def test_a_led_hand_goal_is_followed_and_a_jump_glides(standing, update_hz):
+    """The goal glides to a jumped target at GOAL_JUMP_SPEED, but follows one led at 0.45 m/s within a few cm,
+    updated every tick or at a UI's 30 Hz."""
     _, backend, box, core, _ = standing
     box.update(hand_mode=HandMode.GOAL)
     step(core, backend)
@@ -207,8 +209,10 @@ def test_a_led_hand_goal_is_followed_and_a_jump_glides(standing):
     for _ in range(2000):  # let it arrive and settle
         step(core, backend)
     here = core.world_hand.goal.copy()
+    every = round(1000 / update_hz)
     for k in range(1, 1001):  # led away at 0.45 m/s
-        box.update(hand_goal=here + np.array([0.0, 0.45 * k * DT, 0.0]))
+        if k % every == 0:
+            box.update(hand_goal=here + np.array([0.0, 0.45 * k * DT, 0.0]))
         step(core, backend)
     lag = np.linalg.norm(here + np.array([0.0, 0.45, 0.0]) - core.world_hand.goal)
     assert lag < 0.03
