@@ -86,8 +86,7 @@ class ConstrainedDynamics:
         self._actuated_v = np.asarray(cm.actuated_v)  # U selects these velocity rows
         rows = np.zeros((10, nv))
         rows[0, cm.hip_v], rows[0, cm.thorax_v] = 1.0, -1.0
-        rows[1:7] = _contact_rows(cm)
-        self.contact_depth = _contact_depth(cm)
+        rows[1:7], self.contact_depth = _contact_geometry(cm)
         rows[np.arange(7, 10), [w.v_index for w in cm.wheels]] = 1.0  # braked wheels: zero spin
         self._states = {
             False: self._lock_state(rows[:7], np.arange(self.n_act)),
@@ -193,45 +192,33 @@ class ConstrainedDynamics:
         return Projections(lambda_c, jbar_c, null_c, un_c, phi, a_inv @ un_c.T @ psd_pinv(phi)[0])
 
 
-def _contact_depth(cm) -> float:
-    """Distance (m) from the base origin down its z-axis to the plane the three wheels touch.
-
-    The contact rows put every contact point in one plane of the base; a model whose wheels
-    disagree on it is refused (ValueError).
-    """
-    model = cm.model
-    data = model.createData()
-    pin.framesForwardKinematics(model, data, cm.neutral())
-    root = data.oMf[model.getFrameId("root")]
-    n = root.rotation[:, 2]
-    depths = [
-        wheel.radius - float(n @ (data.oMf[model.getFrameId(wheel.name)].translation - root.translation))
-        for wheel in cm.wheels
-    ]
-    if max(depths) - min(depths) > 1e-9:
-        raise ValueError(f"wheel contact depths {depths} m below the base origin: the wheels must touch one plane")
-    return depths[0]
-
-
-def _contact_rows(cm) -> np.ndarray:
-    """The 6 wheel rows of J_c (6, nv), from Pinocchio's frame Jacobians at the home configuration.
+def _contact_geometry(cm) -> tuple[np.ndarray, float]:
+    """The 6 wheel rows of J_c (6, nv), from Pinocchio's frame Jacobians at the home configuration, and the
+    distance (m) from the base origin down its z-axis to the plane the three wheels touch.
 
     At home the base frame is the world's, so these world-axes rows are the
     base-axes coefficients, the same at every configuration (module docstring).
+    The rows put every contact point in one plane of the base: a model whose
+    wheels disagree on it is refused (ValueError).
     """
     model = cm.model
     data = model.createData()
     q = cm.neutral()
     pin.computeJointJacobians(model, data, q)
     pin.updateFramePlacements(model, data)
-    n = data.oMf[model.getFrameId("root")].rotation[:, 2]
+    root = data.oMf[model.getFrameId("root")]
+    n = root.rotation[:, 2]
     rows = np.zeros((6, model.nv))
+    depths = []
     for i, wheel in enumerate(cm.wheels):
         frame = model.getFrameId(wheel.name)
+        depths.append(wheel.radius - float(n @ (data.oMf[frame].translation - root.translation)))
         jac = pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED)
         u = cross_rows(n, data.oMf[frame].rotation @ wheel.axle)
         u /= np.linalg.norm(u)
         delta = -wheel.radius * n
         rows[2 * i] = u @ jac[:3] - cross_rows(u, delta) @ jac[3:]
         rows[2 * i + 1] = n @ jac[:3]
-    return rows
+    if max(depths) - min(depths) > 1e-9:
+        raise ValueError(f"wheel contact depths {depths} m below the base origin: the wheels must touch one plane")
+    return rows, depths[0]

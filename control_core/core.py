@@ -346,8 +346,11 @@ class ControlCore:
         base = self.base
         base.gains = _glided(base.gains, PARK_KP if self._parked else 0.0, intent.base_damping, alpha)
         # In goal mode the heading task holds the heading; the base level (last) only damps it.
-        heading = intent.heading_gains if self._hand_mode is HandMode.GUIDE else Gains(0.0, intent.base_damping)
-        base.heading_gains = _glided(base.heading_gains, heading.kp, heading.kv, alpha)
+        if self._hand_mode is HandMode.GUIDE:
+            kp, kv = intent.heading_gains.kp, intent.heading_gains.kv
+        else:
+            kp, kv = 0.0, intent.base_damping
+        base.heading_gains = _glided(base.heading_gains, kp, kv, alpha)
         if intent.posture_mode is not self.controller.posture_mode:
             self.controller.posture_mode = intent.posture_mode
             self._start_crossfade()

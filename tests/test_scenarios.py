@@ -29,8 +29,8 @@ from workstation.scenarios import (
 COM_BOUND_M = 0.012
 WHEEL_OFF_BOUND_S = 0.2
 SLIP_BOUND_MPS = 0.03
-# Goal mode over the same transition, measured: the heading turned 15 deg at most (the hand task above it uses
-# the yaw too; 35 deg with the heading left below the posture), COM max 9.0 mm, the odometry ended 1.6 cm off and
+# Goal mode over the same transition, measured: the heading turned 16.4 deg at most (the hand task above it uses
+# the yaw too; 35 deg with the heading left below the posture), COM max 8.7 mm, the odometry ended 1.6 cm off and
 # the hand 1.8 cm from its goal (a run before the goal's jump glide: 0.8 and 1.0 cm; the loop over the ramp's foot
 # is chaotic, see benchmarks/scenario_spread.py, hence the margins; tests/test_odometry.py checks the odometry's
 # geometry exactly).
@@ -39,21 +39,29 @@ ODOMETRY_BOUND_M = 0.025
 HAND_BOUND_M = 0.025
 
 
-@pytest.fixture(scope="module")
-def transition_run():
-    """Enabled 0.74 m before the ramp's foot (the arm shaped, then 0.5 s), led by the hand at 0.35 m/s until the
-    front wheels are on it."""
+def _led_onto_the_ramp(mode: HandMode, pause_s: float = 0.0) -> ScenarioRun:
+    """Enabled 0.74 m before the ramp's foot (the arm shaped, then 0.5 s), the hand led (guided, or its world goal
+    moved) at 0.35 m/s until the front wheels are on the ramp, then held still for pause_s."""
     with ScenarioRun("slope8", start_x=0.5) as run:
-        run.intents.update(upper_body_enabled=True, base_enabled=True)
+        run.intents.update(upper_body_enabled=True, base_enabled=True, hand_mode=mode)
         run.phase("settle")
         run.run_until(lambda: run.core.arm_shaped)
         run.wait(0.5)
-        path, operate = operator(run, 0.35, HandMode.GUIDE)
+        path, operate = operator(run, 0.35, mode)
         path.direction = 1
         run.phase("lead up")
         run.run_until(lambda: run.world.data.qpos[0] >= run.terrain.ramp_start_x + 0.3, operate)
+        if pause_s > 0:
+            path.direction = 0
+            run.phase("pause")
+            run.wait(pause_s, operate)
         run.phase("end")
     return run
+
+
+@pytest.fixture(scope="module")
+def transition_run():
+    return _led_onto_the_ramp(HandMode.GUIDE)
 
 
 def test_guided_over_the_flat_to_ramp_transition_keeps_balance(transition_run):
@@ -77,21 +85,8 @@ def test_guided_over_the_flat_to_ramp_transition_keeps_balance(transition_run):
 
 @pytest.fixture(scope="module")
 def goal_transition_run():
-    """The same course in goal mode: the world hand goal led at 0.35 m/s until the front wheels are on the ramp."""
-    with ScenarioRun("slope8", start_x=0.5) as run:
-        run.intents.update(upper_body_enabled=True, base_enabled=True, hand_mode=HandMode.GOAL)
-        run.phase("settle")
-        run.run_until(lambda: run.core.arm_shaped)
-        run.wait(0.5)
-        path, operate = operator(run, 0.35, HandMode.GOAL)
-        path.direction = 1
-        run.phase("lead up")
-        run.run_until(lambda: run.world.data.qpos[0] >= run.terrain.ramp_start_x + 0.3, operate)
-        path.direction = 0
-        run.phase("pause")
-        run.wait(1.0, operate)
-        run.phase("end")
-    return run
+    """The same course in goal mode, then 1 s with the goal still."""
+    return _led_onto_the_ramp(HandMode.GOAL, pause_s=1.0)
 
 
 def test_goal_mode_holds_the_heading_and_reaches_the_goal_over_the_transition(goal_transition_run):
