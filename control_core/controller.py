@@ -14,6 +14,10 @@ inverse of control_core.linalg at every level: the posture level is
 rank-deficient by construction (9 coordinates, 7 free directions after COM and
 hand), and any level can near a singularity.
 The posture level may use the self-motion law (control_core.posture).
+The level loop's arithmetic is compiled (control_core/_hierarchy.cpp, on Eigen, with
+control_core.linalg.psd_pinv's inverse): through numpy its products of small
+matrices were more than half of the tick. The tasks' references and the
+self-motion law stay here, run between a level's projection and its torque.
 
 Support guard: the model's wheel contacts are bilateral, so the law can ask
 the floor to pull a wheel down (seen: -775 N on the front wheel when the COM
@@ -31,9 +35,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from control_core._hierarchy import Hierarchy
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
-from control_core.linalg import psd_pinv
+from control_core.linalg import RANK_RTOL
 from control_core.posture import PostureGains, PostureMode, self_motion_acceleration
 from control_core.tasks import PostureTask, Task, TaskState
 
@@ -96,7 +101,7 @@ class WholeBodyController:
         self.least_wheel_load = math.inf
         self._prev_rank = -1
         self._last_tau = np.zeros(len(self.limits))
-        self._identity = np.eye(constraints.n_act)
+        self._hierarchy = Hierarchy(constraints.n_act, RANK_RTOL)
 
     def reset(self) -> None:
         """Forget the time history (Phi_dot) and the held torque, e.g. after re-enabling."""
@@ -124,42 +129,28 @@ class WholeBodyController:
         # Every level's rows at once: a numpy call costs the same for 2 rows as for 17.
         jac = np.concatenate([state.jacobian for state in states])  # (rows, nv)
         j_star = jac @ cons.unbar_c  # J* (rows, 12)
-        j_phi = j_star @ phi  # J* phi* (rows, 12)
         xdot_all = jac @ dyn.v
         # The columns' biases: c_k with the external force, twice, and without it (rows, 3).
         biases = j_star @ cons.bias_columns - np.concatenate([state.drift for state in states])[:, None]
-        # trace(J*_k phi* J*_k^T), the size of each level unprojected: tells round-off from room.
-        sizes = (j_phi * j_star).sum(axis=1).tolist()
-        cols = np.zeros((cons.n_act, 3))
-        null = None  # N*_prec (12, 12); none above the first level
+        hierarchy = self._hierarchy
+        hierarchy.start(j_star, phi, biases)
         reports = []
         row, last = 0, len(tasks) - 1
         for k, (task, state) in enumerate(zip(tasks, states, strict=True)):
             sl = slice(row, row + task.dim)
             row += task.dim
-            j_prec = j_star[sl] if null is None else j_star[sl] @ null
-            phi_jt = phi @ j_prec.T
-            metric = j_prec @ phi_jt
             xdot = xdot_all[sl]
-            scale = sum(sizes[sl])
             if self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
-                lam, rank, proj = psd_pinv(metric, task.singular_threshold, scale, with_projector=True)
+                proj = np.empty((task.dim, task.dim))
+                rank = hierarchy.project(task.dim, task.singular_threshold, proj)
                 a_ref = self._self_motion_reference(task, state, xdot, proj, rank)
             else:
-                lam, rank = psd_pinv(metric, task.singular_threshold, scale)
+                rank = hierarchy.project(task.dim, task.singular_threshold, None)
                 a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
-            rhs = biases[sl] - j_phi[sl] @ cols  # minus what the higher levels do to this task (dim, 3)
-            yields = task.yields
-            if yields is True:  # the yielding rows take column 2's value in columns 0 and 1
-                rhs[:, :2] = rhs[:, 2:]
-            elif yields is not False:  # per coordinate
-                np.copyto(rhs[:, :2], rhs[:, 2:], where=yields[:, None])
-            rhs[:, 0] += a_ref
-            cols += j_prec.T @ (lam @ rhs)  # J*_{k|prec}^T Lambda*_{k|prec} rhs
-            if k < last:  # no level below the last one needs its null space
-                jbar_j = (phi_jt @ lam) @ j_prec  # Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
-                null = self._identity - jbar_j if null is None else null - jbar_j
+            hierarchy.apply(a_ref, task.yields, k == last)  # no level below the last one needs its null space
             reports.append(LevelReport(task.name, state.x - task.goal, a_ref, rank))
+        cols = np.empty((cons.n_act, 3))  # new each tick: tau and the reports outlive it
+        hierarchy.columns(cols)
         tau, hold = cols[:, 0], cols[:, 1]
         scale = 1.0
         if self.min_normal_force is not None:

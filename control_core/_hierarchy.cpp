@@ -1,0 +1,306 @@
+// The prioritized level loop of control_core.controller, compiled (Eigen).
+//
+// Why compiled: each level is a dozen products of matrices of at most 12 x 12
+// and one symmetric eigen-decomposition; through numpy every one of them is a
+// call of a few microseconds, and the loop cost more than the rest of the tick
+// (control_core.controller's docstring states the algebra; benchmarks/control_step.py
+// measures it). Everything stays in fixed-capacity, stack-allocated Eigen
+// matrices: no allocation on the 1 kHz path.
+//
+// The Python side keeps what is not arithmetic: the tasks, their references and the
+// posture's self-motion law run between the two calls of a level, so that each law
+// has one implementation.
+//
+//   h = Hierarchy(n_act, rank_rtol)
+//   h.start(j_star (rows, n), phi (n, n), biases (rows, 3))
+//   per level:  rank = h.project(dim, threshold, projector_out or None)
+//               h.apply(a_ref (dim,), yields, last)
+//   h.columns(out (n, 3))
+//
+// Arrays are C-contiguous float64 (yields: False, True, or a (dim,) bool array);
+// anything else is refused with a TypeError naming the argument.
+
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <string_view>
+
+namespace {
+
+constexpr int kMaxActuated = 12;
+constexpr int kMaxRows = 32;
+
+template <int MaxRows, int MaxCols>
+using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor, MaxRows, MaxCols>;
+using RowMap = Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>;
+using RowMapMut = Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>;
+
+// A float64 C-contiguous buffer of the expected shape (rows, cols), or a TypeError naming `what`.
+class Buffer {
+ public:
+  Buffer() { view_.obj = nullptr; }
+  ~Buffer() {
+    if (view_.obj != nullptr) PyBuffer_Release(&view_);
+  }
+  Buffer(const Buffer&) = delete;
+  Buffer& operator=(const Buffer&) = delete;
+
+  bool get(PyObject* obj, const char* what, Py_ssize_t rows, Py_ssize_t cols, bool writable) {
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, &view_, flags) != 0) {
+      PyErr_Format(PyExc_TypeError, "%s: a C-contiguous%s float64 array is required", what,
+                   writable ? " writable" : "");
+      return false;
+    }
+    bool is_double = view_.itemsize == 8 && view_.format != nullptr &&
+                     (std::string_view(view_.format) == "d" || std::string_view(view_.format) == "<d" ||
+                      std::string_view(view_.format) == "=d");
+    Py_ssize_t r = view_.ndim >= 1 ? view_.shape[0] : 1;
+    Py_ssize_t c = view_.ndim == 2 ? view_.shape[1] : 1;
+    bool shape_ok = (view_.ndim == 2 || (view_.ndim == 1 && cols == 1)) && (rows < 0 || r == rows) && c == cols;
+    if (!is_double || !shape_ok) {
+      PyErr_Format(PyExc_TypeError, "%s: a float64 array of shape (%zd, %zd) is required, got format %s ndim %d", what,
+                   rows < 0 ? r : rows, cols, view_.format ? view_.format : "?", view_.ndim);
+      return false;
+    }
+    rows_ = r;
+    return true;
+  }
+  double* data() const { return static_cast<double*>(view_.buf); }
+  Py_ssize_t rows() const { return rows_; }
+
+ private:
+  Py_buffer view_;
+  Py_ssize_t rows_ = 0;
+};
+
+struct HierarchyObject {
+  PyObject_HEAD
+  int n;             // actuated coordinates (the torque space)
+  double rank_rtol;  // eigenvalues below this fraction of the largest are zero (control_core.linalg.RANK_RTOL)
+  int rows, row;     // stacked task rows, and the first row of the current level
+  bool has_null;     // false above the first level: N*_prec = I
+  Mat<kMaxRows, kMaxActuated> j, j_phi;
+  Mat<kMaxRows, 3> biases;
+  Eigen::Matrix<double, kMaxRows, 1> sizes;
+  Mat<kMaxActuated, kMaxActuated> phi, null;
+  Mat<kMaxActuated, 3> cols;
+  // The current level, between project() and apply().
+  int dim;
+  Mat<kMaxActuated, kMaxActuated> j_prec;  // (dim, n)
+  Mat<kMaxActuated, kMaxActuated> phi_jt;  // (n, dim)
+  Mat<kMaxActuated, kMaxActuated> lam;     // (dim, dim)
+};
+
+int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
+  static const char* names[] = {"n_act", "rank_rtol", nullptr};
+  int n;
+  double rtol;
+  if (!PyArg_ParseTupleAndKeywords(args, kwargs, "id", const_cast<char**>(names), &n, &rtol)) return -1;
+  if (n < 1 || n > kMaxActuated) {
+    PyErr_Format(PyExc_ValueError, "n_act %d: must be in [1, %d]", n, kMaxActuated);
+    return -1;
+  }
+  if (!(rtol >= 0.0 && rtol < 1.0)) {
+    PyErr_Format(PyExc_ValueError, "rank_rtol %g: must be in [0, 1)", rtol);
+    return -1;
+  }
+  new (&self->j) decltype(self->j)();  // the Eigen members of a C-allocated object: constructed in place
+  new (&self->j_phi) decltype(self->j_phi)();
+  new (&self->biases) decltype(self->biases)();
+  new (&self->sizes) decltype(self->sizes)();
+  new (&self->phi) decltype(self->phi)();
+  new (&self->null) decltype(self->null)();
+  new (&self->cols) decltype(self->cols)();
+  new (&self->j_prec) decltype(self->j_prec)();
+  new (&self->phi_jt) decltype(self->phi_jt)();
+  new (&self->lam) decltype(self->lam)();
+  self->n = n;
+  self->rank_rtol = rtol;
+  self->rows = self->row = self->dim = 0;
+  self->has_null = false;
+  self->cols.setZero(n, 3);
+  return 0;
+}
+
+PyObject* hierarchy_start(HierarchyObject* self, PyObject* args) {
+  PyObject *j_obj, *phi_obj, *b_obj;
+  if (!PyArg_ParseTuple(args, "OOO", &j_obj, &phi_obj, &b_obj)) return nullptr;
+  const int n = self->n;
+  Buffer jb, pb, bb;
+  if (!jb.get(j_obj, "j_star", -1, n, false)) return nullptr;
+  const Py_ssize_t rows = jb.rows();
+  if (rows < 1 || rows > kMaxRows) {
+    PyErr_Format(PyExc_ValueError, "j_star: %zd rows, must be in [1, %d]", rows, kMaxRows);
+    return nullptr;
+  }
+  if (!pb.get(phi_obj, "phi", n, n, false) || !bb.get(b_obj, "biases", rows, 3, false)) return nullptr;
+  self->rows = static_cast<int>(rows);
+  self->j = RowMap(jb.data(), rows, n);
+  self->phi = RowMap(pb.data(), n, n);
+  self->biases = RowMap(bb.data(), rows, 3);
+  self->j_phi.noalias() = self->j * self->phi;
+  // trace(J*_k phi* J*_k^T) per row: the size of each level before projection (tells round-off from room).
+  self->sizes.head(rows) = self->j_phi.cwiseProduct(self->j).rowwise().sum();
+  self->cols.setZero(n, 3);
+  self->row = 0;
+  self->dim = 0;
+  self->has_null = false;
+  Py_RETURN_NONE;
+}
+
+// Damped pseudo-inverse of the level's metric (control_core.linalg.psd_pinv's rule), its rank, and
+// optionally the orthogonal projector onto the kept range.
+PyObject* hierarchy_project(HierarchyObject* self, PyObject* args) {
+  int dim;
+  double threshold;
+  PyObject* proj_obj;
+  if (!PyArg_ParseTuple(args, "idO", &dim, &threshold, &proj_obj)) return nullptr;
+  const int n = self->n;
+  if (dim < 1 || dim > n || self->row + dim > self->rows) {
+    PyErr_Format(PyExc_ValueError, "level of %d rows at row %d: the stacked rows are %d (at most %d per level)", dim,
+                 self->row, self->rows, n);
+    return nullptr;
+  }
+  Buffer proj;
+  const bool want_proj = proj_obj != Py_None;
+  if (want_proj && !proj.get(proj_obj, "projector_out", dim, dim, true)) return nullptr;
+  self->dim = dim;
+  if (self->has_null) {
+    self->j_prec.noalias() = self->j.middleRows(self->row, dim) * self->null;
+  } else {
+    self->j_prec = self->j.middleRows(self->row, dim);
+  }
+  self->phi_jt.noalias() = self->phi * self->j_prec.transpose();
+  Mat<kMaxActuated, kMaxActuated> metric;
+  metric.noalias() = self->j_prec * self->phi_jt;
+  const double scale = self->sizes.segment(self->row, dim).sum();
+
+  Eigen::SelfAdjointEigenSolver<Mat<kMaxActuated, kMaxActuated>> eig(metric);  // reads the lower triangle
+  if (eig.info() != Eigen::Success) {  // a non-finite metric: NaN out, the controller's guard holds
+    self->lam.setConstant(dim, dim, std::numeric_limits<double>::quiet_NaN());
+    if (want_proj) RowMapMut(proj.data(), dim, dim).setConstant(std::numeric_limits<double>::quiet_NaN());
+    return PyLong_FromLong(0);
+  }
+  const auto& values = eig.eigenvalues();  // ascending
+  const auto& vecs = eig.eigenvectors();
+  const double s_max = std::max(values(dim - 1), 1e-300);
+  const double cut = self->rank_rtol * std::max(s_max, scale);
+  // s / (s^2 + lam^2) with lam^2 = (t s_max)^2 - s^2 below t s_max: s / max(s^2, (t s_max)^2).
+  const double floor = std::max((threshold * s_max) * (threshold * s_max), 1e-300);
+  Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxActuated, 1> s_inv(dim);
+  int rank = 0;
+  for (int i = 0; i < dim; ++i) {
+    const double x = values(i);
+    s_inv(i) = x > cut ? x / std::max(x * x, floor) : 0.0;
+    rank += x > cut;
+  }
+  self->lam.noalias() = vecs * s_inv.asDiagonal() * vecs.transpose();
+  if (want_proj) {  // kept directions are the last `rank` (ascending order)
+    RowMapMut(proj.data(), dim, dim).noalias() = vecs.rightCols(rank) * vecs.rightCols(rank).transpose();
+  }
+  return PyLong_FromLong(rank);
+}
+
+// The level's torque on the three columns, and the null space for the levels below it.
+PyObject* hierarchy_apply(HierarchyObject* self, PyObject* args) {
+  PyObject *a_obj, *yields_obj;
+  int last;
+  if (!PyArg_ParseTuple(args, "OOp", &a_obj, &yields_obj, &last)) return nullptr;
+  const int dim = self->dim;
+  if (dim == 0) {
+    PyErr_SetString(PyExc_RuntimeError, "apply() before project(): no level is open");
+    return nullptr;
+  }
+  Buffer a;
+  if (!a.get(a_obj, "a_ref", dim, 1, false)) return nullptr;
+  // Which rows yield: their columns 0 and 1 take column 2's value (the hold without the external force).
+  bool all_yield = false;
+  const bool* row_yields = nullptr;
+  Py_buffer ybuf;
+  ybuf.obj = nullptr;
+  if (yields_obj == Py_True) {
+    all_yield = true;
+  } else if (yields_obj != Py_False) {
+    if (PyObject_GetBuffer(yields_obj, &ybuf, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0 || ybuf.itemsize != 1 ||
+        ybuf.format == nullptr || std::string_view(ybuf.format) != "?" || ybuf.len != dim) {
+      if (ybuf.obj != nullptr) PyBuffer_Release(&ybuf);
+      PyErr_Clear();
+      PyErr_Format(PyExc_TypeError, "yields: False, True or a (%d,) bool array", dim);
+      return nullptr;
+    }
+    row_yields = static_cast<const bool*>(ybuf.buf);
+  }
+  Mat<kMaxActuated, 3> rhs;
+  rhs.noalias() = -self->j_phi.middleRows(self->row, dim) * self->cols;  // minus what the higher levels do
+  rhs += self->biases.middleRows(self->row, dim);
+  for (int i = 0; i < dim; ++i) {
+    if (all_yield || (row_yields != nullptr && row_yields[i])) rhs(i, 0) = rhs(i, 1) = rhs(i, 2);
+    rhs(i, 0) += a.data()[i];
+  }
+  if (ybuf.obj != nullptr) PyBuffer_Release(&ybuf);
+  Mat<kMaxActuated, 3> force;
+  force.noalias() = self->lam * rhs;
+  self->cols.noalias() += self->j_prec.transpose() * force;  // J*_{k|prec}^T Lambda*_{k|prec} rhs
+  if (!last) {  // N*_prec -= Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
+    Mat<kMaxActuated, kMaxActuated> jbar;
+    jbar.noalias() = self->phi_jt * self->lam;
+    if (!self->has_null) self->null.setIdentity(self->n, self->n);
+    self->null.noalias() -= jbar * self->j_prec;
+    self->has_null = true;
+  }
+  self->row += dim;
+  self->dim = 0;
+  Py_RETURN_NONE;
+}
+
+PyObject* hierarchy_columns(HierarchyObject* self, PyObject* args) {
+  PyObject* out_obj;
+  if (!PyArg_ParseTuple(args, "O", &out_obj)) return nullptr;
+  Buffer out;
+  if (!out.get(out_obj, "out", self->n, 3, true)) return nullptr;
+  RowMapMut(out.data(), self->n, 3) = self->cols;
+  Py_RETURN_NONE;
+}
+
+PyMethodDef hierarchy_methods[] = {
+    {"start", reinterpret_cast<PyCFunction>(hierarchy_start), METH_VARARGS,
+     "start(j_star (rows, n), phi (n, n), biases (rows, 3)): a new tick's stacked levels"},
+    {"project", reinterpret_cast<PyCFunction>(hierarchy_project), METH_VARARGS,
+     "project(dim, threshold, projector_out (dim, dim) or None) -> rank of the next level"},
+    {"apply", reinterpret_cast<PyCFunction>(hierarchy_apply), METH_VARARGS,
+     "apply(a_ref (dim,), yields, last): the level's torque; its null space unless last"},
+    {"columns", reinterpret_cast<PyCFunction>(hierarchy_columns), METH_VARARGS,
+     "columns(out (n, 3)): the three torque columns so far"},
+    {nullptr, nullptr, 0, nullptr}};
+
+PyTypeObject HierarchyType = {PyVarObject_HEAD_INIT(nullptr, 0)};
+
+PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_hierarchy", "The controller's level loop, compiled.", -1,
+                          nullptr};
+
+}  // namespace
+
+PyMODINIT_FUNC PyInit__hierarchy() {
+  HierarchyType.tp_name = "control_core._hierarchy.Hierarchy";
+  HierarchyType.tp_basicsize = sizeof(HierarchyObject);
+  HierarchyType.tp_flags = Py_TPFLAGS_DEFAULT;
+  HierarchyType.tp_doc = "Hierarchy(n_act, rank_rtol): the prioritized level loop (control_core.controller)";
+  HierarchyType.tp_new = PyType_GenericNew;
+  HierarchyType.tp_init = reinterpret_cast<initproc>(hierarchy_init);
+  HierarchyType.tp_methods = hierarchy_methods;
+  if (PyType_Ready(&HierarchyType) < 0) return nullptr;
+  PyObject* m = PyModule_Create(&module_def);
+  if (m == nullptr) return nullptr;
+  Py_INCREF(&HierarchyType);
+  if (PyModule_AddObject(m, "Hierarchy", reinterpret_cast<PyObject*>(&HierarchyType)) < 0) {
+    Py_DECREF(&HierarchyType);
+    Py_DECREF(m);
+    return nullptr;
+  }
+  return m;
+}
