@@ -58,9 +58,10 @@ class StateEstimator:
         self.dt = dt
         self._q_act = np.array([cm.q_index(j) for j in cm.actuated_joints])
         self._q_hip, self._q_thorax = cm.q_index("hip"), cm.q_index("thorax")
-        self.position = np.array(start_position, dtype=float)  # odometry of the base origin, world, m
+        self._start = np.array(start_position, dtype=float)  # the base origin at the first update, world, m
         self._depth = constraints.contact_depth
         self._contact_point: np.ndarray | None = None  # under the origin, at the contact level, world, m
+        self._normal = np.array([0.0, 0.0, 1.0])  # the base z-axis of the last update (the IMU's)
         self._q = cm.neutral()
         self.wheels = WheelOdometry(np.linalg.inv(constraints.wheels_to_planar_twist))
         # The actuated velocities (12,) rad/s of the last update: the encoders', the wheels' made
@@ -72,7 +73,8 @@ class StateEstimator:
         w, x, y, z = fb.imu_quat
         normal = np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)))  # the base z-axis
         if self._contact_point is None:  # the start position is the origin's
-            self._contact_point = self.position - self._depth * normal
+            self._contact_point = self._start - self._depth * normal
+        self._normal = normal
         q[0:3] = self._contact_point + self._depth * normal
         q[3:7] = (x, y, z, w)
         q[self._q_act] = fb.position
@@ -89,5 +91,12 @@ class StateEstimator:
         self.dyn.update(q, v)
         self.cons.update()
         self._contact_point = self._contact_point + self.dt * np.array(self.dyn.base.velocity)
-        self.position = self._contact_point + self._depth * normal  # for the next tick, at this tilt
         return EstimatedState(q=q.copy(), v=v)
+
+    @property
+    def position(self) -> np.ndarray:
+        """The odometry of the base origin (3,), world, m: the contact point integrated through the last
+        update, the origin `contact_depth` above it at the last update's tilt (the start before any)."""
+        if self._contact_point is None:
+            return self._start.copy()
+        return self._contact_point + self._depth * self._normal
