@@ -10,6 +10,7 @@ ground truth stays here, for logs and metrics.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -17,7 +18,7 @@ import numpy as np
 
 import models
 from control_core.backend import BusFeedback
-from control_core.linalg import cross3, cross_rows
+from control_core.linalg import cross3
 from models.brakes import DriveBrakes
 from models.drive_check import load, wheel_index_of_geoms
 from models.mjcf_builder import ACTUATED_JOINTS
@@ -47,6 +48,8 @@ class SimWorld:
                 f"control period {period_s} s: expected a multiple of the timestep {self.model.opt.timestep} s"
             )
         self.substeps = round(substeps)
+        if self.model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:  # _contact_normal_forces reads elliptic rows
+            raise models.ModelError(f"friction cone {self.model.opt.cone}: the simulated robot needs elliptic cones")
         self.period_s = period_s
         params = load_parameters()
         self._wheel_radius = params.base.wheel_radius
@@ -68,6 +71,7 @@ class SimWorld:
         self._base_body = self.model.body("base").id
         self._wheel_bodies = np.array([self.model.body(f"{w}_link").id for w in ACTUATED_JOINTS[:3]])
         self._wheel_of_geom = wheel_index_of_geoms(self.model)
+        self._wheel_velocity = np.zeros(6)  # mj_objectVelocity's output, reused
         self._hip_q = self.model.jnt_qposadr[self.model.joint("hip").id]
         self._thorax_q = self.model.jnt_qposadr[self.model.joint("thorax").id]
         mujoco.mj_forward(self.model, self.data)
@@ -76,6 +80,8 @@ class SimWorld:
     # -- drives ----------------------------------------------------------------
     def set_enabled(self, enabled: np.ndarray) -> None:
         """Per-drive power stage on or off (12,) bool; off engages brakes / dynamic braking."""
+        if np.array_equal(enabled, self._enabled):  # every tick, and almost always unchanged
+            return
         for i, joint in enumerate(ACTUATED_JOINTS):
             if bool(enabled[i]) != self._enabled[i]:
                 self.brakes.set_enabled(self.data, joint, bool(enabled[i]))
@@ -150,26 +156,29 @@ class SimWorld:
         return self._normal_forces.copy()
 
     def _contact_normal_forces(self) -> np.ndarray:
-        forces = np.zeros(3)
-        frame = np.zeros(6)
-        for i in range(self.data.ncon):
-            contact = self.data.contact[i]
-            wheel = max(self._wheel_of_geom[contact.geom1], self._wheel_of_geom[contact.geom2])
-            if wheel >= 0:
-                mujoco.mj_contactForce(self.model, self.data, i, frame)
-                forces[wheel] += frame[0]
-        return forces
+        # With elliptic cones (the model's) a contact's first constraint row is its normal force:
+        # what mj_contactForce returns first, read for all contacts at once.
+        contacts = self.data.contact
+        wheel = self._wheel_of_geom[contacts.geom].max(axis=1)  # (ncon,): -1 off the wheels
+        on_wheel = wheel >= 0
+        normal = self.data.efc_force[contacts.efc_address[on_wheel]]
+        return np.bincount(wheel[on_wheel], weights=normal, minlength=3)
 
     def wheel_slip(self) -> np.ndarray:
         """Ground-truth slip velocity (3,) m/s of each wheel's contact point along its rolling direction."""
-        n = self.data.xmat[self._base_body].reshape(3, 3)[:, 2]
-        axles = self.data.xmat[self._wheel_bodies][:, 2::3]  # each body's z-axis (its spin axis), (3, 3)
-        vel = np.zeros((3, 6))  # per wheel: angular, then linear velocity at the body origin, world axes
-        for i, body in enumerate(self._wheel_bodies):
-            mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, body, vel[i], 0)
-        u = cross_rows(n, axles)
-        u /= np.sqrt((u * u).sum(axis=1))[:, None]
-        return (u * (vel[:, 3:] + cross_rows(vel[:, :3], -self._wheel_radius * n))).sum(axis=1)
+        # In floats: a metric of every tick, and numpy's calls on 3-vectors cost more than the arithmetic.
+        xmat, vel, r = self.data.xmat, self._wheel_velocity, self._wheel_radius
+        nx, ny, nz = xmat[self._base_body, 2::3].tolist()  # the base z-axis, the ground normal
+        slip = np.empty(3)
+        for i, body in enumerate(self._wheel_bodies.tolist()):
+            ax, ay, az = xmat[body, 2::3].tolist()  # the wheel's spin axis
+            mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, body, vel, 0)
+            wx, wy, wz, vx, vy, vz = vel.tolist()  # angular, then linear at the wheel centre, world axes
+            ux, uy, uz = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax  # rolling direction n x a
+            # The contact point, -r n from the centre, moves at v - r (w x n).
+            cx, cy, cz = vx - r * (wy * nz - wz * ny), vy - r * (wz * nx - wx * nz), vz - r * (wx * ny - wy * nx)
+            slip[i] = (ux * cx + uy * cy + uz * cz) / math.sqrt(ux * ux + uy * uy + uz * uz)
+        return slip
 
     def biarticular_error(self) -> float:
         """Ground-truth |q_thorax - q_hip| (rad)."""
