@@ -162,7 +162,8 @@ class SimWorld:
         wheel = self._wheel_of_geom[contacts.geom].max(axis=1)  # (ncon,): -1 off the wheels
         on_wheel = wheel >= 0
         normal = self.data.efc_force[contacts.efc_address[on_wheel]]
-        return np.bincount(wheel[on_wheel], weights=normal, minlength=3)
+        # (bincount of no contacts at all counts in integers)
+        return np.bincount(wheel[on_wheel], weights=normal, minlength=3).astype(float, copy=False)
 
     def wheel_slip(self) -> np.ndarray:
         """Ground-truth slip velocity (3,) m/s of each wheel's contact point along its rolling direction."""

@@ -153,3 +153,35 @@ def test_wheel_slip_is_the_contact_point_velocity_along_the_rolling_direction():
             u = np.cross(n, axle) / np.linalg.norm(np.cross(n, axle))
             expected.append(u @ v + spin[i] * (u @ np.cross(axle, -RADIUS * n)))
         assert np.allclose(world.wheel_slip(), expected, atol=1e-9)
+
+
+def test_wheel_normal_forces_are_mujocos_contact_forces_summed_per_wheel():
+    """The readout (the normal rows of efc_force) against mj_contactForce, contact by contact, while the base
+    drives on the ramp under random wheel torques; off the ground every wheel reads 0.0 N (floats)."""
+    from hw_bridge.sim_world import SimWorld
+    from models.drive_check import wheel_index_of_geoms
+
+    world = SimWorld("slope8")
+    world.place_base(1.0)
+    world.set_enabled(np.ones(12, bool))
+    m, d = world.model, world.data
+    wheel_of = wheel_index_of_geoms(m)
+    rng = np.random.default_rng(5)
+    frame, seen = np.zeros(6), 0
+    for _ in range(200):
+        world.step(np.r_[rng.normal(scale=5.0, size=3), np.zeros(9)])
+        mujoco.mj_step2(m, d)  # the readout belongs to the contacts just solved (SimWorld.step)
+        expected = np.zeros(3)
+        for i in range(d.ncon):
+            wheel = max(wheel_of[d.contact[i].geom1], wheel_of[d.contact[i].geom2])
+            if wheel >= 0:
+                mujoco.mj_contactForce(m, d, i, frame)
+                expected[wheel] += frame[0]
+                seen += 1
+        assert np.allclose(world._contact_normal_forces(), expected, rtol=1e-12, atol=1e-9)
+        mujoco.mj_step1(m, d)
+    assert seen > 200
+    d.qpos[2] += 0.5
+    mujoco.mj_forward(m, d)
+    airborne = world._contact_normal_forces()
+    assert airborne.dtype == np.float64 and np.array_equal(airborne, np.zeros(3))

@@ -14,7 +14,7 @@ import math
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,23 +52,36 @@ class Phase:
     end_s: float = math.nan
 
 
-@dataclass
 class Recorder:
-    """Rows of one run; arrays are built at the end."""
+    """Rows of one run, one column per name, written into preallocated arrays (a row a control tick:
+    a copy and a list append per value cost about three times an assignment)."""
 
-    rows: dict[str, list] = field(default_factory=dict)
-    _arrays: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    def __init__(self, capacity: int = 8192) -> None:
+        self._columns: dict[str, np.ndarray] = {}
+        self._capacity = capacity
+        self._rows = 0
 
     def add(self, **values) -> None:
-        self._arrays = None
+        """One row: every call gives the same names, each value the same shape (the first call's)."""
+        row = self._rows
+        if row == self._capacity:  # full: double every column
+            self._capacity *= 2
+            for k, column in self._columns.items():
+                grown = np.empty((self._capacity, *column.shape[1:]), column.dtype)
+                grown[:row] = column[:row]
+                self._columns[k] = grown
+        if not self._columns:
+            for k, v in values.items():
+                v = np.asarray(v)
+                self._columns[k] = np.empty((self._capacity, *v.shape), v.dtype)
+        columns = self._columns
         for k, v in values.items():
-            self.rows.setdefault(k, []).append(np.copy(v))
+            columns[k][row] = v
+        self._rows = row + 1
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The rows as arrays (built once after the last add: metrics, outputs and report share them)."""
-        if self._arrays is None:
-            self._arrays = {k: np.array(v) for k, v in self.rows.items()}
-        return self._arrays
+        """The rows so far, one array per name (views; rows once written never change)."""
+        return {k: column[: self._rows] for k, column in self._columns.items()}
 
 
 class ScenarioRun:
