@@ -8,6 +8,7 @@ front wheel `approach` metres before the foot of the ramp.
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import math
 import xml.etree.ElementTree as ET
@@ -73,19 +74,49 @@ class Terrain:
         points.append(crest + np.array([self.platform_length, 0.0]))
         return np.array(points)
 
+    @cached_property
+    def _knots(self) -> tuple[list[float], list[float], list[float]]:
+        """The profile's x, z and arc length from its first point, as floats: height() and normal() run
+        every control tick in the scenarios, where bisect on lists costs a fraction of numpy's calls."""
+        xs, zs = self.profile[:, 0].tolist(), self.profile[:, 1].tolist()
+        arc = [0.0]
+        for k in range(len(xs) - 1):
+            arc.append(arc[-1] + math.hypot(xs[k + 1] - xs[k], zs[k + 1] - zs[k]))
+        return xs, zs, arc
+
     def height(self, x: float) -> float:
-        """Ground height (m) at world x."""
-        p = self.profile
-        return float(np.interp(x, p[:, 0], p[:, 1], left=0.0, right=p[-1, 1]))
+        """Ground height (m) at world x (np.interp's arithmetic over the profile, to the bit)."""
+        xs, zs, _ = self._knots
+        if not xs[0] <= x < xs[-1]:
+            return zs[-1] if x >= xs[-1] else (0.0 if x < xs[0] else math.nan)
+        j = bisect.bisect_right(xs, x) - 1
+        if xs[j] == x:
+            return zs[j]
+        return (zs[j + 1] - zs[j]) / (xs[j + 1] - xs[j]) * (x - xs[j]) + zs[j]
 
     def normal(self, x: float) -> np.ndarray:
         """Upward unit ground normal (3,) at world x."""
-        p = self.profile
-        k = int(np.clip(np.searchsorted(p[:, 0], x) - 1, 0, len(p) - 2))
-        if not p[0, 0] <= x <= p[-1, 0]:
+        xs, zs, _ = self._knots
+        if not xs[0] <= x <= xs[-1]:
             return np.array([0.0, 0.0, 1.0])
-        dx, dz = p[k + 1] - p[k]
-        return np.array([-dz, 0.0, dx]) / math.hypot(dx, dz)
+        k = min(max(bisect.bisect_left(xs, x) - 1, 0), len(xs) - 2)
+        dx, dz = xs[k + 1] - xs[k], zs[k + 1] - zs[k]
+        length = math.hypot(dx, dz)
+        return np.array([-dz / length, 0.0, dx / length])
+
+    def arc_length(self, x0: float, x1: float) -> float:
+        """Length (m) of the ground from world x0 to x1 (0 if x1 <= x0): exact, the ground is the profile's
+        polyline (flat beyond its ends)."""
+        return max(0.0, self._arc_at(x1) - self._arc_at(x0))
+
+    def _arc_at(self, x: float) -> float:
+        xs, _, arc = self._knots
+        if x <= xs[0]:
+            return x - xs[0]
+        if x >= xs[-1]:
+            return arc[-1] + x - xs[-1]
+        j = bisect.bisect_right(xs, x) - 1
+        return arc[j] + (arc[j + 1] - arc[j]) * (x - xs[j]) / (xs[j + 1] - xs[j])
 
     def base_pose(self, x: float, wheel_radius: float) -> tuple[np.ndarray, np.ndarray]:
         """Base position (3,) m and orientation (w, x, y, z) standing at world x, facing +x.

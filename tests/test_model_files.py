@@ -62,6 +62,30 @@ def test_ramp_geometry(name, degrees):
         assert 5.0 - dist == pytest.approx(terrain.height(x), abs=1e-6)
 
 
+@pytest.mark.parametrize("name", ["flat", "slope8", "slope12"])
+def test_terrain_height_normal_and_arc_length_follow_the_profile(name):
+    """height is np.interp over the polyline to the bit, normal is each facet's, and arc_length is the
+    polyline's length (against a 1e-5 m sampling), at random points, on the knots and beside them."""
+    terrain = models.terrain(name)
+    xs, zs = terrain.profile[:, 0], terrain.profile[:, 1]
+    rng = np.random.default_rng(2)
+    points = np.r_[rng.uniform(xs[0] - 1, xs[-1] + 1, 2000), xs, np.nextafter(xs, -np.inf), np.nextafter(xs, np.inf)]
+    for x in points.tolist():
+        assert terrain.height(x) == np.interp(x, xs, zs, left=0.0, right=zs[-1])
+        k = min(max(np.searchsorted(xs, x) - 1, 0), len(xs) - 2)
+        facet = np.array([-(zs[k + 1] - zs[k]), 0.0, xs[k + 1] - xs[k]])
+        inside = xs[0] <= x <= xs[-1]
+        expected = facet / np.linalg.norm(facet) if inside else np.array([0.0, 0.0, 1.0])
+        assert np.allclose(terrain.normal(x), expected, rtol=0, atol=1e-15)
+    x0, x1 = xs[0] - 0.3, xs[-1] + 0.2
+    fine = np.linspace(x0, x1, round((x1 - x0) / 1e-5) + 1)
+    sampled = np.hypot(np.diff(fine), np.diff([terrain.height(x) for x in fine.tolist()])).sum()
+    assert terrain.arc_length(x0, x1) == pytest.approx(sampled, abs=1e-7)  # sampling cuts the kinks
+    assert terrain.arc_length(x1, x0) == 0.0
+    a, b, c = np.sort(rng.uniform(x0, x1, 3)).tolist()
+    assert terrain.arc_length(a, c) == pytest.approx(terrain.arc_length(a, b) + terrain.arc_length(b, c), abs=1e-12)
+
+
 def test_rollers_fold_into_the_wheel_exactly():
     p = load_parameters()
     mass, com, inertia = folded_wheel_inertia(p)

@@ -136,7 +136,7 @@ class ScenarioRun:
 
     def base_travel(self) -> float:
         """Distance (m) along the ground from the ramp's foot to the base (0 before it)."""
-        return arc_length(self.terrain, self.terrain.ramp_start_x, float(self.world.data.qpos[0]))
+        return self.terrain.arc_length(self.terrain.ramp_start_x, float(self.world.data.qpos[0]))
 
     def tick(self) -> TickReport:
         report = self.loop.tick()
@@ -172,15 +172,6 @@ class ScenarioRun:
     def wait(self, seconds: float, each: Callable[[], None] | None = None) -> None:
         end = self.world.data.time + seconds - 1e-9
         self.run_until(lambda: self.world.data.time >= end, each)
-
-
-def arc_length(terrain, x0: float, x1: float, step: float = 0.01) -> float:
-    """Length (m) of the ground profile from x0 to x1 (0 if x1 <= x0)."""
-    if x1 <= x0:
-        return 0.0
-    xs = np.linspace(x0, x1, max(2, int((x1 - x0) / step) + 1))
-    zs = np.array([terrain.height(x) for x in xs])
-    return float(np.sum(np.hypot(np.diff(xs), np.diff(zs))))
 
 
 # -- the scenarios ---------------------------------------------------------------
@@ -284,7 +275,7 @@ def metrics(run: ScenarioRun, name: str) -> dict:
     base_on = t >= next((p.start_s for p in phases if p.name in ("base on", "stand")), 0.0)
     com = np.linalg.norm(a["com_error"], axis=1)
     # The arc length grows with x: the farthest point of the run is the travel.
-    travel = arc_length(run.terrain, run.terrain.ramp_start_x, float(a["qpos"][:, 0].max()))
+    travel = run.terrain.arc_length(run.terrain.ramp_start_x, float(a["qpos"][:, 0].max()))
     dt = np.diff(t, prepend=t[0] - PERIOD_S)
     speed = np.linalg.norm(np.gradient(a["qpos"][:, 0:3], t, axis=0), axis=1)
     stats = run.loop.stats()
