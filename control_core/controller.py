@@ -38,7 +38,7 @@ import numpy as np
 from control_core._hierarchy import Hierarchy
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
-from control_core.linalg import RANK_RTOL
+from control_core.linalg import RANK_RTOL, all_finite
 from control_core.posture import PostureGains, PostureMode, self_motion_acceleration
 from control_core.tasks import PostureTask, Task, TaskState
 
@@ -205,7 +205,7 @@ class WholeBodyController:
         return ControlOutput(held, unsaturated, np.abs(held) >= self.limits, levels, valid=False, support_scale=0.0)
 
     def _limit(self, tau: np.ndarray, reports: tuple[LevelReport, ...], scale: float) -> ControlOutput:
-        if not math.isfinite(tau.sum()):  # a NaN or an infinity anywhere
+        if not all_finite(tau):  # a NaN or an infinity anywhere
             return self.held(tau, reports)
         clipped = np.minimum(np.maximum(tau, self._lower_limits), self.limits)
         self._last_tau = clipped

@@ -41,6 +41,7 @@ from control_core.dynamics import RobotDynamics
 from control_core.estimator import EstimatedState, StateEstimator
 from control_core.hand_force import HandForceObserver
 from control_core.intent import HandMode, Intent, IntentBox
+from control_core.linalg import all_finite
 from control_core.tasks import (
     NOMINAL_POSTURE,
     BaseTask,
@@ -128,9 +129,7 @@ def _glided(gains: Gains, kp: float, kv: float, alpha: float) -> Gains:
 def feedback_is_sane(fb: BusFeedback) -> bool:
     """Finite encoders, rates and gyro, and a unit IMU quaternion (within 10 %)."""
     quat = fb.imu_quat
-    # A sum is finite only if every term is (one check instead of four).
-    finite = math.isfinite(fb.position.sum() + fb.velocity.sum() + quat.sum() + fb.imu_gyro.sum())
-    return finite and 0.81 < quat @ quat < 1.21
+    return all_finite(fb.position, fb.velocity, quat, fb.imu_gyro) and 0.81 < quat @ quat < 1.21
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ import numpy as np
 
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
-from control_core.linalg import spd_solve
+from control_core.linalg import all_finite, spd_solve
 
 
 class HandForceObserver:
@@ -59,7 +59,7 @@ class HandForceObserver:
             residual = mass @ ((qdot_act - qdot_before) / self.dt) + bias - tau_applied
             hand_phi = hand @ cons.phi
             raw = spd_solve(hand_phi @ hand.T, hand_phi @ residual)
-            if math.isfinite(raw.sum()):  # a singular hand metric gives NaN: keep the last estimate
+            if all_finite(raw):  # a singular hand metric gives NaN: keep the last estimate
                 force = self.force + self._weight * (raw - self.force)
                 self.force = np.minimum(np.maximum(force, -self.max_force), self.max_force)
         dyn = cons.dyn

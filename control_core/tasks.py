@@ -19,6 +19,7 @@ import numpy as np
 
 from control_core.dynamics import RobotDynamics
 from control_core.errors import ConfigError
+from control_core.linalg import all_finite
 from models.mjcf_builder import ACTUATED_JOINTS, HOME_JOINTS
 
 
@@ -70,7 +71,7 @@ class Task(ABC):
 
     def _checked_goal(self, goal: np.ndarray) -> np.ndarray:
         goal = np.array(goal, dtype=float)  # a copy: the caller's array stays the caller's
-        if goal.shape != (self.dim,) or not math.isfinite(goal.sum()):  # a sum is finite iff every term is
+        if goal.shape != (self.dim,) or not all_finite(goal):
             raise ConfigError(f"{self.name} goal", goal.tolist(), f"{self.dim} finite numbers")
         return goal
 

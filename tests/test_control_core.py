@@ -10,6 +10,7 @@ import pytest
 from control_core.core import FAULT_HOLD_S, GOAL_JUMP_SPEED, GOAL_SPEED, ControlCore
 from control_core.errors import ConfigError
 from control_core.intent import HandMode, IntentBox
+from control_core.linalg import all_finite
 from control_core.tasks import Gains
 from hw_bridge.direct import DirectBackend
 from hw_bridge.sim_world import SimWorld
@@ -217,3 +218,16 @@ def test_a_led_hand_goal_is_followed_and_a_jump_glides(standing, update_hz):
     lag = np.linalg.norm(here + np.array([0.0, 0.45, 0.0]) - core.world_hand.goal)
     assert lag < 0.03
     assert GOAL_JUMP_SPEED < 0.45 <= GOAL_SPEED
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_all_finite_finds_one_non_finite_entry_in_any_array(bad):
+    rng = np.random.default_rng(4)
+    arrays = [rng.normal(size=n) for n in (12, 12, 4, 3)]
+    assert all_finite(*arrays)
+    for a in arrays:
+        for i in range(len(a)):
+            kept, a[i] = a[i], bad
+            assert not all_finite(*arrays)
+            a[i] = kept
+    assert not all_finite(np.array([1e308, 1e308]))  # an overflowing sum counts as not finite: conservative
