@@ -10,6 +10,7 @@ import pytest
 import models
 from control_core.intent import HandMode
 from workstation.scenarios import (
+    Recorder,
     ScenarioError,
     ScenarioRun,
     heading_change_max_deg,
@@ -147,3 +148,16 @@ def test_the_heading_change_is_unwrapped():
     assert heading_change_max_deg(qpos) == pytest.approx(270.0)
     assert heading_change_max_deg(qpos[::-1]) == pytest.approx(270.0)
     assert heading_change_max_deg(qpos[:1]) == 0.0
+
+
+def test_recorder_keeps_every_row_past_its_capacity_and_refuses_a_short_row():
+    rec = Recorder(capacity=3)
+    source = np.arange(12.0)  # one array changed in place between rows, as MuJoCo's qpos is
+    for i in range(10):
+        source[:] = i
+        rec.add(time=0.001 * i, qpos=source, flag=i % 2 == 0)
+    a = rec.arrays()
+    assert np.array_equal(a["qpos"], np.repeat(np.arange(10.0)[:, None], 12, axis=1))
+    assert np.array_equal(a["time"], 0.001 * np.arange(10)) and a["flag"].dtype == bool
+    with pytest.raises(ValueError, match="qpos"):
+        rec.add(time=1.0, flag=True)

@@ -75,6 +75,8 @@ class Recorder:
                 v = np.asarray(v)
                 self._columns[k] = np.empty((self._capacity, *v.shape), v.dtype)
         columns = self._columns
+        if values.keys() != columns.keys():  # a row left short would keep np.empty's garbage
+            raise ValueError(f"recorder row {sorted(values)}: expected the names {sorted(columns)}")
         for k, v in values.items():
             columns[k][row] = v
         self._rows = row + 1
