@@ -20,7 +20,7 @@ setup(
             sources=["control_core/_hierarchy.cpp"],
             include_dirs=[eigen_include()],
             language="c++",
-            extra_compile_args=["-std=c++17", "-O3", "-DNDEBUG", "-DEIGEN_NO_DEBUG", "-fvisibility=hidden"],
+            extra_compile_args=["-std=c++17", "-O3", "-DNDEBUG", "-fvisibility=hidden"],
         )
     ]
 )

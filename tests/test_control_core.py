@@ -16,6 +16,7 @@ from hw_bridge.direct import DirectBackend
 from hw_bridge.sim_world import SimWorld
 from models.joint_servo import BaseTwist, JointServo
 from models.state_conversion import StateMap
+from workstation.scenarios import tilt_deg
 
 DT = 1e-3
 
@@ -170,11 +171,6 @@ def test_the_hand_force_is_estimated_on_the_simulated_robot_in_guide_mode_only(s
     assert np.array_equal(reports[-1].hand_force, np.zeros(3))
 
 
-def _tilt_deg(world) -> float:
-    x, y = world.data.qpos[4:6]
-    return float(np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0))))
-
-
 @pytest.mark.parametrize("dx", [0.25, 0.35, 0.5])
 def test_goal_mode_takes_a_jump_of_the_hand_goal_without_tipping(standing, dx):
     """An operator drops the world hand goal dx ahead of the hand (a click in the UI) and then back: the base
@@ -189,7 +185,7 @@ def test_goal_mode_takes_a_jump_of_the_hand_goal_without_tipping(standing, dx):
         box.update(hand_goal=goal)
         for _ in range(3000):
             report = step(core, backend)
-            tilt = max(tilt, _tilt_deg(world))
+            tilt = max(tilt, float(tilt_deg(world.data.qpos)))
         assert np.linalg.norm(report.hand_error) < 0.02
     assert tilt < 5.0
 

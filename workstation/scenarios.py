@@ -300,10 +300,7 @@ def metrics(run: ScenarioRun, name: str) -> dict:
         "realtime_factor": run.realtime_factor(),
         "base_drift_m": float(np.linalg.norm(a["qpos"][driven][-1, 0:2] - a["qpos"][driven][0, 0:2])),
         "heading_change_max_deg": heading_change_max_deg(a["qpos"][driven]),
-        # tilt of the base z-axis from the vertical: cos(tilt) = 1 - 2 (qx^2 + qy^2)
-        "max_tilt_deg": float(
-            np.degrees(np.arccos(np.clip(1 - 2 * np.sum(a["qpos"][:, 4:6] ** 2, axis=1), -1, 1))).max()
-        ),
+        "max_tilt_deg": float(tilt_deg(a["qpos"]).max()),
         "model_path": str(run.world.scene_path),
         "phases": [asdict(p) for p in phases],
         "control_step_median_us": 1e6 * (stats.phases["estimate"].median_s + stats.phases["control"].median_s),
@@ -319,6 +316,13 @@ def metrics(run: ScenarioRun, name: str) -> dict:
         err = np.linalg.norm(a["hand"] - a["grip"], axis=1)
         m["hand_goal_error_at_phase_ends_m"] = [float(err[np.searchsorted(t, e) - 1]) for e in ends]
     return m
+
+
+def tilt_deg(qpos: np.ndarray) -> np.ndarray:
+    """Tilt (deg) of the base's z-axis from the vertical, per qpos row (MuJoCo truth, (..., nq)):
+    cos(tilt) = 1 - 2 (qx^2 + qy^2)."""
+    cos_tilt = 1 - 2 * np.sum(qpos[..., 4:6] ** 2, axis=-1)
+    return np.degrees(np.arccos(np.clip(cos_tilt, -1.0, 1.0)))
 
 
 def heading_change_max_deg(qpos: np.ndarray) -> float:
