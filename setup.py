@@ -1,7 +1,11 @@
-"""The one compiled module (control_core/_hierarchy.cpp: the controller's level loop on Eigen).
+"""The compiled modules of control_core (each file says why it is compiled).
 
-Everything else is in pyproject.toml. Eigen's headers come from the cmeel-eigen
-wheel (the same Eigen that Pinocchio's wheels are built on), a build requirement.
+- control_core/_hierarchy.cpp: the controller's level loop, on Eigen;
+- control_core/_dynamics.cpp: the per-tick model terms and the tasks' kinematics, on Pinocchio's
+  C++ API, header-only (nothing links against Pinocchio's libraries).
+
+Everything else is in pyproject.toml. The headers come from the cmeel wheels that Pinocchio's own
+wheels are built from (libpinocchio, cmeel-boost, cmeel-eigen), build requirements.
 """
 
 from importlib.metadata import distribution
@@ -9,18 +13,42 @@ from importlib.metadata import distribution
 from setuptools import Extension, setup
 
 
-def eigen_include() -> str:
-    return str(distribution("cmeel-eigen").locate_file("cmeel.prefix/include/eigen3"))
+def cmeel_include(dist: str) -> str:
+    return str(distribution(dist).locate_file("cmeel.prefix/include"))
 
+
+# -g0: no debug information (Python's own CFLAGS ask for -g, and Pinocchio's templates make that 100 MB).
+FLAGS = ["-std=c++17", "-O3", "-g0", "-DNDEBUG", "-fvisibility=hidden"]
+# Pinocchio's joint variant needs boost's MPL and fusion limits raised (what its CMake target exports).
+PINOCCHIO_DEFINES = [
+    ("BOOST_MPL_LIMIT_LIST_SIZE", "30"),
+    ("BOOST_MPL_LIMIT_VECTOR_SIZE", "30"),
+    ("BOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", None),
+    ("BOOST_FUSION_INVOKE_MAX_ARITY", "12"),
+]
 
 setup(
     ext_modules=[
         Extension(
             "control_core._hierarchy",
             sources=["control_core/_hierarchy.cpp"],
-            include_dirs=[eigen_include()],
+            depends=["control_core/_buffer.hpp"],
+            include_dirs=[cmeel_include("cmeel-eigen") + "/eigen3"],
             language="c++",
-            extra_compile_args=["-std=c++17", "-O3", "-DNDEBUG", "-fvisibility=hidden"],
-        )
+            extra_compile_args=FLAGS,
+        ),
+        Extension(
+            "control_core._dynamics",
+            sources=["control_core/_dynamics.cpp"],
+            depends=["control_core/_buffer.hpp"],
+            include_dirs=[
+                cmeel_include("libpinocchio"),
+                cmeel_include("cmeel-boost"),
+                cmeel_include("cmeel-eigen") + "/eigen3",
+            ],
+            define_macros=PINOCCHIO_DEFINES,
+            language="c++",
+            extra_compile_args=FLAGS,
+        ),
     ]
 )

@@ -6,10 +6,11 @@ All Jacobians are (rows, nv) in Pinocchio's velocity coordinates; frame
 quantities are LOCAL_WORLD_ALIGNED (origin at the point, axes of the world).
 "Drift" means the classical acceleration at zero joint acceleration: J_dot v.
 
-The base's own motion is read once a tick into plain floats (BaseMotion): the
-tasks' 3-vector arithmetic on it costs less in Python floats than in numpy
-calls, and the base, being the free flyer, needs no Pinocchio pass for its
-twist or its drift.
+The passes run in compiled code (control_core/_dynamics.cpp, Pinocchio's C++
+API on a copy of the model built here) that writes every term into one block
+of doubles; the accessors below are read-only numpy views of it, valid until
+the next update. Only the base (the free flyer's origin), the hand, the
+support centre and the IMU are tracked frames.
 """
 
 import math
@@ -18,10 +19,9 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from control_core import _dynamics
 from control_core.errors import ControlError
 from models.controller_model import ControllerModel
-
-LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 class Heading(NamedTuple):
@@ -54,69 +54,106 @@ class BaseMotion(NamedTuple):
     drift: Vec3
 
 
+_KINDS = {
+    "JointModelFreeFlyer": _dynamics.FREE_FLYER,
+    "JointModelRX": _dynamics.RX,
+    "JointModelRY": _dynamics.RY,
+    "JointModelRZ": _dynamics.RZ,
+    "JointModelRevoluteUnaligned": _dynamics.REVOLUTE,
+}
+
+
+def _joint_rows(model: pin.Model) -> np.ndarray:
+    """The model's joints after the universe as _dynamics.Workspace reads them (nj, 30)."""
+    rows = []
+    for i in range(1, model.njoints):
+        joint = model.joints[i]
+        kind = _KINDS.get(joint.shortname())
+        if kind is None:
+            raise ControlError(
+                f"joint {model.names[i]!r} is a {joint.shortname()}: the compiled dynamics take {[*_KINDS]}"
+            )
+        axis = joint.extract().axis if kind == _dynamics.REVOLUTE else np.zeros(3)
+        placement, inertia = model.jointPlacements[i], model.inertias[i]
+        rotation, translation = placement.rotation.ravel(), placement.translation
+        rows.append(
+            [
+                kind,
+                model.parents[i],
+                *rotation,
+                *translation,
+                *axis,
+                inertia.mass,
+                *inertia.lever,
+                *inertia.inertia.ravel(),
+            ]
+        )
+    return np.array(rows, dtype=float)
+
+
 class RobotDynamics:
-    """Preallocated Pinocchio workspace for one controller model."""
+    """The tick's model terms for one controller model (control_core/_dynamics.cpp computes them)."""
 
     def __init__(self, cm: ControllerModel) -> None:
         self.cm = cm
-        self.model = cm.model
-        self.data = cm.model.createData()
-        self.nv = cm.model.nv
-        self._zero_a = np.zeros(self.nv)
-        self._root_frame = self.model.getFrameId("root")
-        self.q = pin.neutral(self.model)
+        self.model = model = cm.model
+        self.nv = model.nv
+        self._tracked = (model.getFrameId("root"), cm.hand_frame, cm.support_frame, cm.imu_frame)
+        placements = [(model.frames[f].parentJoint, model.frames[f].placement) for f in self._tracked]
+        frames = [[joint, *placement.rotation.ravel(), *placement.translation] for joint, placement in placements]
+        self._ws = _dynamics.Workspace(
+            _joint_rows(model), np.array(frames, dtype=float), np.array(model.gravity.linear), np.array(model.armature)
+        )
+        block = np.frombuffer(self._ws, dtype=float)
+        views = {
+            name: block[offset : offset + rows * cols].reshape((rows, cols) if cols > 1 else (rows,))
+            for name, (offset, rows, cols) in self._ws.layout.items()
+        }
+        # A (nv, nv) kg / kg m^2 and b + g (nv,) N / N m.
+        self.mass, self.bias = views["mass"], views["bias"]
+        self._com, self._com_velocity, self._com_drift = views["com"], views["com_velocity"], views["com_drift"]
+        self._com_jacobian = views["com_jacobian"]
+        self._base, self._heading = views["base"], views["heading"]
+        # Per tracked frame: position (3,), rotation (3, 3), jacobian (6, nv), velocity and drift as
+        # (linear (3,), angular (3,)).
+        self._frames = {
+            frame: (
+                views[f"position{k}"],
+                views[f"rotation{k}"],
+                views[f"jacobian{k}"],
+                (views[f"velocity{k}"][:3], views[f"velocity{k}"][3:]),
+                (views[f"drift{k}"][:3], views[f"drift{k}"][3:]),
+            )
+            for k, frame in enumerate(self._tracked)
+        }
+        self._rotation = views["rotation0"]
+        self._position = views["position0"]
+        self.q = pin.neutral(model)
         self.v = np.zeros(self.nv)
-        # A (nv, nv) kg / kg m^2 and b + g (nv,) N / N m: views of Pinocchio's data, valid until the next update.
-        self.mass = np.zeros((self.nv, self.nv))
-        self.bias = np.zeros(self.nv)
-        # Frame terms are asked for by several tasks and the constraints: computed once a tick.
-        self._jacobians: dict[int, np.ndarray] = {}
-        self._velocities: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._drifts: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._heading: Heading | None = None
-        self._rotation = np.eye(3)
-        zero = (0.0, 0.0, 0.0)
-        # None only after update_positions(): the tick's motion terms are then not valid.
-        self.base: BaseMotion | None = BaseMotion(self._rotation.tolist(), [0.0, 0.0, 0.0], zero, zero, zero)
+        self._motion_valid = True  # False after update_positions(): the tick's motion terms are stale
+        self._ws.update(self.q, self.v)
 
     def update(self, q: np.ndarray, v: np.ndarray) -> None:
         """Kinematics, Jacobians, A, b + g and the drifts at q (nq,), v (nv,)."""
-        m, d = self.model, self.data
         self.q, self.v = q, v
-        self._jacobians, self._velocities, self._drifts = {}, {}, {}
-        self._heading = None
-        # One pass for A (both triangles), b + g, the joint Jacobians, the COM and its Jacobian;
-        # a second-order pass at zero acceleration for the drifts.
-        pin.computeAllTerms(m, d, q, v)
-        pin.forwardKinematics(m, d, q, v, self._zero_a)
-        pin.updateFramePlacements(m, d)
-        pin.centerOfMass(m, d, pin.KinematicLevel.ACCELERATION, False)
-        self.mass, self.bias = d.M, d.nle
-        placement = d.oMf[self._root_frame]
-        self._rotation = placement.rotation
-        rot = (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._rotation.tolist()
-        lx, ly, lz, ax, ay, az = v[:6].tolist()
-        vx, vy, vz = r00 * lx + r01 * ly + r02 * lz, r10 * lx + r11 * ly + r12 * lz, r20 * lx + r21 * ly + r22 * lz
-        wx, wy, wz = r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az, r20 * ax + r21 * ay + r22 * az
-        self.base = BaseMotion(
-            rot,
-            placement.translation.tolist(),
-            (vx, vy, vz),
-            (wx, wy, wz),
-            (wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx),
-        )
+        self._ws.update(q, v)
+        self._motion_valid = True
 
     def update_positions(self, q: np.ndarray) -> None:
         """Placements and the COM alone at q (nq,), for coordinates (Task.coordinate): a fraction of
         update()'s cost. Everything else (Jacobians, velocities, A, the base's motion) is left
         as it was: do not evaluate tasks after this."""
-        m, d = self.model, self.data
         self.q = q
-        self._jacobians, self._velocities, self._drifts = {}, {}, {}
-        self._heading, self.base = None, None
-        pin.centerOfMass(m, d, q, False)  # the forward kinematics, then the COM
-        pin.updateFramePlacements(m, d)
-        self._rotation = d.oMf[self._root_frame].rotation
+        self._ws.update_positions(q)
+        self._motion_valid = False
+
+    @property
+    def base(self) -> BaseMotion | None:
+        """The base's motion this tick in floats; None after update_positions()."""
+        if not self._motion_valid:
+            return None
+        b = self._base.tolist()
+        return BaseMotion([b[0:3], b[3:6], b[6:9]], b[9:12], tuple(b[12:15]), tuple(b[15:18]), tuple(b[18:21]))
 
     def motion(self) -> BaseMotion:
         """The base's motion this tick (not valid after update_positions: ControlError)."""
@@ -124,8 +161,15 @@ class RobotDynamics:
         return self.base
 
     def _check_motion(self) -> None:
-        if self.base is None:
+        if not self._motion_valid:
             raise ControlError("Jacobians and motion terms after update_positions(): call update(q, v) first")
+
+    def task_state(self, kind: int, dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A compiled task's x (dim,), J (dim, nv) and drift (dim,), new arrays (kind: _dynamics.TASK_*)."""
+        self._check_motion()
+        out = np.empty((dim, self.nv + 2))
+        self._ws.task(kind, out)
+        return out[:, 0], out[:, 1:-1], out[:, -1]
 
     def base_rotation(self) -> np.ndarray:
         """World rotation (3, 3) of the base."""
@@ -139,68 +183,54 @@ class RobotDynamics:
         return a / rho, b / rho
 
     def base_position(self) -> np.ndarray:
-        return self.data.oMf[self._root_frame].translation
+        return self._position
+
+    def _frame(self, frame: int) -> tuple:
+        terms = self._frames.get(frame)
+        if terms is None:
+            names = [self.model.frames[f].name for f in self._tracked]
+            raise ControlError(f"frame {self.model.frames[frame].name!r} is not tracked: only {names} are")
+        return terms
 
     def frame_position(self, frame: int) -> np.ndarray:
-        return self.data.oMf[frame].translation
+        return self._frame(frame)[0]
 
     def frame_jacobian(self, frame: int) -> np.ndarray:
-        """(6, nv): linear rows then angular rows, at the frame origin, world axes (cached per tick)."""
-        jac = self._jacobians.get(frame)
-        if jac is None:
-            self._check_motion()
-            jac = self._jacobians[frame] = pin.getFrameJacobian(self.model, self.data, frame, LWA)
-        return jac
+        """(6, nv): linear rows then angular rows, at the frame origin, world axes."""
+        self._check_motion()
+        return self._frame(frame)[2]
 
     def com(self) -> np.ndarray:
-        return self.data.com[0]
+        return self._com
 
     def com_jacobian(self) -> np.ndarray:
         """(3, nv)."""
-        return self.data.Jcom
+        return self._com_jacobian
 
     def com_velocity(self) -> np.ndarray:
-        return self.data.vcom[0]
+        return self._com_velocity
 
     def frame_velocity(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        """Linear (3,) and angular (3,) velocity of a frame, world axes (cached per tick)."""
-        return self._motion(self._velocities, pin.getFrameVelocity, frame)
+        """Linear (3,) and angular (3,) velocity of a frame, world axes."""
+        self._check_motion()
+        return self._frame(frame)[3]
 
     def frame_drift(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        """Classical linear (3,) and angular (3,) acceleration of a frame at zero joint acceleration (cached)."""
-        return self._motion(self._drifts, pin.getFrameClassicalAcceleration, frame)
-
-    def _motion(self, cache: dict, getter, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        out = cache.get(frame)
-        if out is None:
-            self._check_motion()
-            motion = getter(self.model, self.data, frame, LWA)
-            out = cache[frame] = (motion.linear, motion.angular)
-        return out
+        """Classical linear (3,) and angular (3,) acceleration of a frame at zero joint acceleration."""
+        self._check_motion()
+        return self._frame(frame)[4]
 
     def com_drift(self) -> np.ndarray:
-        return self.data.acom[0]
+        return self._com_drift
 
     def heading(self) -> Heading:
-        """The base heading psi = atan2(R10, R00) and its rate terms (computed once a tick).
+        """The base heading psi = atan2(R10, R00) and its rate terms.
 
         With the base x-axis r0 = (a, b, c) and r0_dot = w x r0: psi_dot = g . w,
         g = (-c a, -c b, rho^2) / rho^2, rho^2 = a^2 + b^2; the drift is
         psi_ddot = g_dot . w at zero joint acceleration (the base's angular drift is zero),
         and J_psi = g^T J_w is g^T R on the free flyer's angular columns.
         """
-        if self._heading is None:
-            self._check_motion()
-            base = self.base
-            (a, r01, r02), (b, r11, r12), (c, r21, r22) = base.rotation
-            wx, wy, wz = base.angular
-            da, db, dc = wy * c - wz * b, wz * a - wx * c, wx * b - wy * a  # w x r0
-            rho2 = a * a + b * b
-            k = 2 * (a * da + b * db) / rho2  # rho2_dot / rho2
-            gx, gy = -c * a / rho2, -c * b / rho2  # g = (gx, gy, 1)
-            gx_dot = -(dc * a + c * da) / rho2 - gx * k
-            gy_dot = -(dc * b + c * db) / rho2 - gy * k
-            rho = math.sqrt(rho2)
-            columns = (gx * a + gy * b + c, gx * r01 + gy * r11 + r21, gx * r02 + gy * r12 + r22)
-            self._heading = Heading((a / rho, b / rho), gx * wx + gy * wy + wz, gx_dot * wx + gy_dot * wy, columns)
-        return self._heading
+        self._check_motion()
+        h0, h1, rate, drift, g3, g4, g5 = self._heading.tolist()
+        return Heading((h0, h1), rate, drift, (g3, g4, g5))

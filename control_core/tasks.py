@@ -6,6 +6,10 @@ A Task has two methods: `evaluate(dyn)` gives its coordinate x, Jacobian J
 goal). `coordinate(dyn)` is x alone, for whoever needs no more (goals set
 bumplessly, ground-truth metrics). The controller only sees TaskState, so adding a task (an orientation, a
 joint limit) does not touch it.
+
+The built-in tasks' kinematics run compiled (control_core/_dynamics.cpp, from the
+tick's terms it already holds); a new task can compute its own here from
+RobotDynamics' accessors.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from control_core import _dynamics
 from control_core.dynamics import RobotDynamics
 from control_core.errors import ConfigError
 from control_core.linalg import all_finite
@@ -117,6 +122,10 @@ class ComTask(Task):
     The contact points are geometric, not material: each is fixed in the base
     frame, and so is their centroid (the model's `support_centre` frame): its
     Jacobian and drift are those of a base point, from the base's motion.
+    The axes turn at the heading rate psi_dot, so with y = H^T d_dot:
+    J = H^T S (J_com - J_s) + (x1, -x0) J_psi (J_s has R on the free flyer's linear columns and
+    -[r]x R on its angular ones, r = s - p), and at zero joint acceleration
+    xddot = H^T S d_ddot + 2 psi_dot (y1, -y0) + psi_ddot (x1, -x0) - psi_dot^2 x.
     Goal zero: the COM over the middle of the support triangle.
     """
 
@@ -136,54 +145,7 @@ class ComTask(Task):
         return super().reference(state, xdot + state.jacobian[:, 3:5] @ self.tilt_rate)
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        base = dyn.motion()
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = base.rotation
-        px, py, pz = base.position
-        wx, wy, wz = base.angular
-        # The support centre s is a base point: with r = s - p, v_s = v + w x r and
-        # a_s = w x v + w x (w x r) at zero joint acceleration.
-        sx, sy, sz = dyn.frame_position(dyn.cm.support_frame).tolist()
-        rx, ry, rz = sx - px, sy - py, sz - pz
-        ux, uy, uz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx  # w x r
-        cx, cy, _ = dyn.com().tolist()
-        cvx, cvy, _ = dyn.com_velocity().tolist()
-        cax, cay, _ = dyn.com_drift().tolist()
-        d0, d1 = cx - sx, cy - sy
-        dd0, dd1 = cvx - base.velocity[0] - ux, cvy - base.velocity[1] - uy
-        dr0 = cax - base.drift[0] - (wy * uz - wz * uy)
-        dr1 = cay - base.drift[1] - (wz * ux - wx * uz)
-        (h0, h1), psi_dot, psi_ddot, (g3, g4, g5) = dyn.heading()
-        x0, x1 = h0 * d0 + h1 * d1, h0 * d1 - h1 * d0  # x = H^T d
-        y0, y1 = h0 * dd0 + h1 * dd1, h0 * dd1 - h1 * dd0  # H^T d_dot
-        a0, a1 = h0 * dr0 + h1 * dr1, h0 * dr1 - h1 * dr0  # H^T d_ddot at zero joint acceleration
-        # J = H^T (J_com - J_s) + (x1, -x0) J_psi (the axes turn at the heading rate). J_s has R on
-        # the free flyer's linear columns and -[r]x R on its angular ones; J_psi lives on the latter.
-        s3, s4, s5 = rz * r10 - ry * r20, rz * r11 - ry * r21, rz * r12 - ry * r22  # row 0 of -[r]x R
-        t3, t4, t5 = rx * r20 - rz * r00, rx * r21 - rz * r01, rx * r22 - rz * r02  # row 1
-        jacobian = np.array(((h0, h1), (-h1, h0))) @ dyn.com_jacobian()[:2]
-        jacobian[:, :6] -= (
-            (
-                h0 * r00 + h1 * r10,
-                h0 * r01 + h1 * r11,
-                h0 * r02 + h1 * r12,
-                h0 * s3 + h1 * t3 - x1 * g3,
-                h0 * s4 + h1 * t4 - x1 * g4,
-                h0 * s5 + h1 * t5 - x1 * g5,
-            ),
-            (
-                h0 * r10 - h1 * r00,
-                h0 * r11 - h1 * r01,
-                h0 * r12 - h1 * r02,
-                h0 * t3 - h1 * s3 + x0 * g3,
-                h0 * t4 - h1 * s4 + x0 * g4,
-                h0 * t5 - h1 * s5 + x0 * g5,
-            ),
-        )
-        drift = (
-            a0 + 2 * psi_dot * y1 + psi_ddot * x1 - psi_dot**2 * x0,
-            a1 - 2 * psi_dot * y0 - psi_ddot * x0 - psi_dot**2 * x1,
-        )
-        return TaskState(np.array((x0, x1)), jacobian, np.array(drift))
+        return TaskState(*dyn.task_state(_dynamics.TASK_COM, self.dim))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
         d0, d1 = (dyn.com() - dyn.frame_position(dyn.cm.support_frame))[:2].tolist()
@@ -198,12 +160,7 @@ class HandWorldTask(Task):
     max_error, singular_threshold = 0.1, 0.02
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        frame = dyn.cm.hand_frame
-        return TaskState(
-            x=dyn.frame_position(frame).copy(),
-            jacobian=dyn.frame_jacobian(frame)[:3],
-            drift=dyn.frame_drift(frame)[0],
-        )
+        return TaskState(*dyn.task_state(_dynamics.TASK_HAND_WORLD, self.dim))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
         return dyn.frame_position(dyn.cm.hand_frame).copy()
@@ -215,6 +172,7 @@ class HandGuideTask(Task):
     x = R^T r with r = p_hand - p_base. Then xdot = R^T (rdot - w x r), so
     J = R^T (J_hand - J_base + [r]x J_w,base), and at zero joint acceleration
     xddot = R^T (rddot - alpha x r - w x rdot - w x (rdot - w x r)).
+    The base's angular drift is zero, which leaves xddot = R^T (rddot - w x (2 rdot - w x r)).
     Its equilibrium puts the body at the goal offset behind the hand, so the
     base follows wherever the hand is led.
     """
@@ -223,31 +181,7 @@ class HandGuideTask(Task):
     max_error, singular_threshold = 0.1, 0.02
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        frame = dyn.cm.hand_frame
-        base = dyn.motion()
-        rows = base.rotation
-        # x depends on the joints only, so the free-flyer columns of J vanish; the joint columns
-        # of J_base are zero, which leaves R^T J_hand there.
-        jacobian = dyn.base_rotation().T @ dyn.frame_jacobian(frame)[:3]
-        jacobian[:, :6] = 0.0
-        hx, hy, hz = dyn.frame_position(frame).tolist()
-        vx, vy, vz = dyn.frame_velocity(frame)[0].tolist()
-        ax, ay, az = dyn.frame_drift(frame)[0].tolist()
-        px, py, pz = base.position
-        bx, by, bz = base.velocity
-        wx, wy, wz = base.angular
-        rx, ry, rz = hx - px, hy - py, hz - pz
-        # The base's angular drift is zero: xddot = R^T (rddot - w x (2 r_dot - w x r)).
-        ex = 2 * (vx - bx) - (wy * rz - wz * ry)
-        ey = 2 * (vy - by) - (wz * rx - wx * rz)
-        ez = 2 * (vz - bz) - (wx * ry - wy * rx)
-        fx = ax - base.drift[0] - (wy * ez - wz * ey)
-        fy = ay - base.drift[1] - (wz * ex - wx * ez)
-        fz = az - base.drift[2] - (wx * ey - wy * ex)
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rows
-        x = (r00 * rx + r10 * ry + r20 * rz, r01 * rx + r11 * ry + r21 * rz, r02 * rx + r12 * ry + r22 * rz)
-        drift = (r00 * fx + r10 * fy + r20 * fz, r01 * fx + r11 * fy + r21 * fz, r02 * fx + r12 * fy + r22 * fz)
-        return TaskState(np.array(x), jacobian, np.array(drift))
+        return TaskState(*dyn.task_state(_dynamics.TASK_HAND_GUIDE, self.dim))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
         return dyn.base_rotation().T @ (dyn.frame_position(dyn.cm.hand_frame) - dyn.base_position())
@@ -309,13 +243,7 @@ class BaseTask(Task):
         return np.array([-g.kp * ex - g.kv * vx, -g.kp * ey - g.kv * vy, _heading_pd(epsi, vpsi, self.heading_gains)])
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        base = dyn.motion()
-        psi, j_psi, psi_ddot = _heading_row(dyn)
-        jacobian = np.zeros((3, dyn.nv))
-        jacobian[:2, :3] = base.rotation[:2]  # the origin's world x, y velocity is R v_local
-        jacobian[2, 3:6] = j_psi
-        px, py, _ = base.position
-        return TaskState(np.array((px, py, psi)), jacobian, np.array((base.drift[0], base.drift[1], psi_ddot)))
+        return TaskState(*dyn.task_state(_dynamics.TASK_BASE, self.dim))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
         px, py, _ = dyn.base_position().tolist()
@@ -340,10 +268,7 @@ class HeadingTask(Task):
         return np.array((_heading_pd(error, rate, self.gains),))
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
-        psi, j_psi, psi_ddot = _heading_row(dyn)
-        jacobian = np.zeros((1, dyn.nv))
-        jacobian[0, 3:6] = j_psi
-        return TaskState(np.array((psi,)), jacobian, np.array((psi_ddot,)))
+        return TaskState(*dyn.task_state(_dynamics.TASK_HEADING, self.dim))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
         return np.array((_heading_angle(dyn),))
@@ -353,12 +278,6 @@ def _heading_angle(dyn: RobotDynamics) -> float:
     """psi (rad) from the placements alone."""
     h0, h1 = dyn.heading_direction()
     return math.atan2(h1, h0)
-
-
-def _heading_row(dyn: RobotDynamics) -> tuple[float, tuple[float, float, float], float]:
-    """psi (rad), J_psi on the free flyer's angular columns (3 floats) and the drift psi_ddot (rad/s^2)."""
-    (h0, h1), _, psi_ddot, j_psi = dyn.heading()
-    return math.atan2(h1, h0), j_psi, psi_ddot
 
 
 def _heading_pd(error: float, rate_error: float, gains: Gains) -> float:

@@ -115,7 +115,7 @@ def test_bad_arguments_are_refused_by_name():
     h = Hierarchy(N, RANK_RTOL)
     with pytest.raises(ValueError, match="n_act 13"):
         Hierarchy(13, RANK_RTOL)
-    with pytest.raises(ValueError, match="rank_rtol"):
+    with pytest.raises(ValueError, match=r"rank_rtol 2: must be in \[0, 1\)"):
         Hierarchy(N, 2.0)
     with pytest.raises(TypeError, match="j_star"):
         h.start(j_star.astype(np.float32), phi, biases)

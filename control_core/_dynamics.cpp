@@ -1,0 +1,529 @@
+// The per-tick model terms of control_core.dynamics and the tasks' kinematics, compiled (Pinocchio's
+// C++ API, header-only).
+//
+// Why compiled: a tick asks Pinocchio for a dozen quantities (A, b + g, the COM and its Jacobian, frame
+// placements, Jacobians, velocities and drifts), and the tasks turn them into coordinates, Jacobians and
+// drifts with a few hundred multiplications. Through the Python bindings each quantity is a call of a
+// few microseconds and each task a hundred Python float operations: together more than a third of the
+// tick (benchmarks/control_step.py). Here one call computes them all into one block of doubles that
+// Python reads through numpy views (the object exports it read-only by the buffer protocol).
+//
+// The model is rebuilt from the Python model's joints and inertias (control_core.dynamics builds the
+// rows; tests/test_dynamics_kernel.py checks every output against Pinocchio's Python bindings), so no
+// C++ object crosses the boundary and nothing links against Pinocchio's libraries.
+//
+//   ws = Workspace(joints (nj, 30), frames (nf, 13), gravity (3,), armature (nv,))
+//   ws.layout: {name: (offset, rows, cols)} into the block of doubles
+//   ws.update(q (nq,), v (nv,)); ws.update_positions(q)
+//   ws.task(kind, out (dim, nv + 2)): [x | J | Jdot v] of a task (TASK_* below)
+//
+// joints: one row per joint after the universe, in Pinocchio's order: kind (FREE_FLYER, RX, RY, RZ or
+// REVOLUTE with the axis), parent, placement R (9, row-major) and t (3), axis (3), mass, lever (3),
+// inertia about the COM (9, row-major). frames: parent joint, R (9), t (3); the first three are the
+// base (the free flyer's origin), the hand and the support centre, which the tasks read.
+// Frame quantities are LOCAL_WORLD_ALIGNED (origin at the point, axes of the world).
+
+#include "_buffer.hpp"
+
+#include <pinocchio/algorithm/center-of-mass.hpp>
+#include <pinocchio/algorithm/compute-all-terms.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/multibody.hpp>
+#include <pinocchio/spatial.hpp>
+
+#include <cmath>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace {
+
+using control_core::Buffer;
+using control_core::RowMap;
+using control_core::RowMapMut;
+namespace pin = pinocchio;
+
+enum JointKind { kFreeFlyer = 0, kRX = 1, kRY = 2, kRZ = 3, kRevolute = 4 };
+enum TaskKind { kCom = 0, kHandGuide = 1, kHandWorld = 2, kBase = 3, kHeading = 4 };
+constexpr int kJointColumns = 30;
+constexpr int kFrameColumns = 13;
+constexpr int kBaseFrame = 0, kHandFrame = 1, kSupportFrame = 2;
+
+struct Slot {
+  Py_ssize_t offset, rows, cols;
+};
+
+struct Impl {
+  pin::Model model;
+  std::unique_ptr<pin::Data> data;
+  std::vector<pin::FrameIndex> frames;
+  std::vector<double> block;
+  std::map<std::string, Slot> layout;
+  Eigen::VectorXd q, v, zero;
+  pin::Data::Matrix6x jac6;
+  // Offsets into the block.
+  Py_ssize_t mass, bias, com, com_velocity, com_drift, com_jacobian, base, heading;
+  std::vector<Py_ssize_t> position, rotation, jacobian, velocity, drift;
+
+  Py_ssize_t add(const std::string& name, Py_ssize_t rows, Py_ssize_t cols) {
+    const Py_ssize_t offset = static_cast<Py_ssize_t>(block.size());
+    layout[name] = Slot{offset, rows, cols};
+    block.resize(block.size() + rows * cols, 0.0);
+    return offset;
+  }
+  double* at(Py_ssize_t offset) { return block.data() + offset; }
+};
+
+struct WorkspaceObject {
+  PyObject_HEAD
+  Impl* impl;
+};
+
+pin::SE3 placement_of(const double* r) {
+  Eigen::Matrix3d rot = RowMap(r, 3, 3);
+  return pin::SE3(rot, Eigen::Vector3d(r[9], r[10], r[11]));
+}
+
+bool build_model(Impl& w, const Buffer& joints, const Buffer& frames, const double* gravity, Buffer& armature) {
+  pin::Model& m = w.model;
+  for (Py_ssize_t i = 0; i < joints.rows(); ++i) {
+    const double* row = joints.data() + i * kJointColumns;
+    const int kind = static_cast<int>(row[0]);
+    const double parent = row[1];
+    if (!(parent >= 0 && parent <= static_cast<double>(m.njoints - 1) && parent == std::floor(parent))) {
+      PyErr_Format(PyExc_ValueError, "joint row %zd: parent %s is not a joint before it (0..%d)", i,
+                   control_core::number(parent).c_str(),
+                   m.njoints - 1);
+      return false;
+    }
+    const pin::SE3 placement = placement_of(row + 2);
+    const std::string name = "joint_" + std::to_string(i + 1);
+    const auto p = static_cast<pin::JointIndex>(parent);
+    pin::JointIndex id;
+    switch (kind) {
+      case kFreeFlyer: id = m.addJoint(p, pin::JointModelFreeFlyer(), placement, name); break;
+      case kRX: id = m.addJoint(p, pin::JointModelRX(), placement, name); break;
+      case kRY: id = m.addJoint(p, pin::JointModelRY(), placement, name); break;
+      case kRZ: id = m.addJoint(p, pin::JointModelRZ(), placement, name); break;
+      case kRevolute:
+        id = m.addJoint(p, pin::JointModelRevoluteUnaligned(Eigen::Vector3d(row[14], row[15], row[16])), placement,
+                        name);
+        break;
+      default:
+        PyErr_Format(PyExc_ValueError, "joint row %zd: kind %s is none of 0..4 (free flyer, RX, RY, RZ, revolute)",
+                     i, control_core::number(row[0]).c_str());
+        return false;
+    }
+    Eigen::Matrix3d inertia = RowMap(row + 21, 3, 3);
+    m.appendBodyToJoint(id, pin::Inertia(row[17], Eigen::Vector3d(row[18], row[19], row[20]), pin::Symmetric3(inertia)));
+  }
+  if (armature.rows() != m.nv) {
+    PyErr_Format(PyExc_ValueError, "armature: %zd entries for a model of nv %d", armature.rows(), m.nv);
+    return false;
+  }
+  m.armature = Eigen::Map<const Eigen::VectorXd>(armature.data(), m.nv);
+  m.gravity = pin::Motion(Eigen::Vector3d(gravity[0], gravity[1], gravity[2]), Eigen::Vector3d::Zero());
+  if (frames.rows() < 3) {
+    PyErr_Format(PyExc_ValueError, "frames: %zd rows, the base, hand and support centre at least", frames.rows());
+    return false;
+  }
+  for (Py_ssize_t k = 0; k < frames.rows(); ++k) {
+    const double* row = frames.data() + k * kFrameColumns;
+    if (!(row[0] >= 0 && row[0] <= static_cast<double>(m.njoints - 1) && row[0] == std::floor(row[0]))) {
+      PyErr_Format(PyExc_ValueError, "frame row %zd: parent joint %s is not in 0..%d", k,
+                   control_core::number(row[0]).c_str(), m.njoints - 1);
+      return false;
+    }
+    const auto parent = static_cast<pin::JointIndex>(row[0]);
+    w.frames.push_back(m.addFrame(
+        pin::Frame("frame_" + std::to_string(k), parent, placement_of(row + 1), pin::OP_FRAME), false));
+  }
+  return true;
+}
+
+void build_layout(Impl& w) {
+  const int nv = w.model.nv;
+  w.mass = w.add("mass", nv, nv);
+  w.bias = w.add("bias", nv, 1);
+  w.com = w.add("com", 3, 1);
+  w.com_velocity = w.add("com_velocity", 3, 1);
+  w.com_drift = w.add("com_drift", 3, 1);
+  w.com_jacobian = w.add("com_jacobian", 3, nv);
+  // The base in floats: rotation (9), position, velocity, angular velocity, drift w x v (3 each).
+  w.base = w.add("base", 21, 1);
+  // The heading: h (2), psi_dot, psi_ddot at zero joint acceleration, J_psi's angular columns (3).
+  w.heading = w.add("heading", 7, 1);
+  for (size_t k = 0; k < w.frames.size(); ++k) {
+    const std::string s = std::to_string(k);
+    w.position.push_back(w.add("position" + s, 3, 1));
+    w.rotation.push_back(w.add("rotation" + s, 3, 3));
+    w.jacobian.push_back(w.add("jacobian" + s, 6, nv));
+    w.velocity.push_back(w.add("velocity" + s, 6, 1));
+    w.drift.push_back(w.add("drift" + s, 6, 1));
+  }
+}
+
+// Placements of the tracked frames, the COM, and the base's rotation and position.
+void write_positions(Impl& w) {
+  pin::Data& d = *w.data;
+  for (size_t k = 0; k < w.frames.size(); ++k) {
+    const pin::SE3& placement = d.oMf[w.frames[k]];
+    Eigen::Map<Eigen::Vector3d>(w.at(w.position[k])) = placement.translation();
+    RowMapMut(w.at(w.rotation[k]), 3, 3) = placement.rotation();
+  }
+  Eigen::Map<Eigen::Vector3d>(w.at(w.com)) = d.com[0];
+  std::copy_n(w.at(w.rotation[kBaseFrame]), 9, w.at(w.base));
+  std::copy_n(w.at(w.position[kBaseFrame]), 3, w.at(w.base) + 9);
+}
+
+// The base's motion (Pinocchio's free-flyer velocity is the twist in base axes) and the heading terms:
+// control_core.dynamics.RobotDynamics.heading states the algebra.
+void write_base_motion(Impl& w) {
+  const double* r = w.at(w.base);
+  double* out = w.at(w.base);
+  const double* v = w.v.data();
+  for (int i = 0; i < 3; ++i) {
+    out[12 + i] = r[3 * i] * v[0] + r[3 * i + 1] * v[1] + r[3 * i + 2] * v[2];
+    out[15 + i] = r[3 * i] * v[3] + r[3 * i + 1] * v[4] + r[3 * i + 2] * v[5];
+  }
+  const double vx = out[12], vy = out[13], vz = out[14], wx = out[15], wy = out[16], wz = out[17];
+  out[18] = wy * vz - wz * vy;
+  out[19] = wz * vx - wx * vz;
+  out[20] = wx * vy - wy * vx;
+  const double a = r[0], r01 = r[1], r02 = r[2], b = r[3], r11 = r[4], r12 = r[5], c = r[6], r21 = r[7],
+               r22 = r[8];
+  const double da = wy * c - wz * b, db = wz * a - wx * c, dc = wx * b - wy * a;  // w x r0
+  const double rho2 = a * a + b * b;
+  const double k = 2 * (a * da + b * db) / rho2;  // rho2_dot / rho2
+  const double gx = -c * a / rho2, gy = -c * b / rho2;
+  const double gx_dot = -(dc * a + c * da) / rho2 - gx * k;
+  const double gy_dot = -(dc * b + c * db) / rho2 - gy * k;
+  const double rho = std::sqrt(rho2);
+  double* h = w.at(w.heading);
+  h[0] = a / rho;
+  h[1] = b / rho;
+  h[2] = gx * wx + gy * wy + wz;
+  h[3] = gx_dot * wx + gy_dot * wy;
+  h[4] = gx * a + gy * b + c;
+  h[5] = gx * r01 + gy * r11 + r21;
+  h[6] = gx * r02 + gy * r12 + r22;
+}
+
+void update_all(Impl& w) {
+  const pin::Model& m = w.model;
+  pin::Data& d = *w.data;
+  const int nv = m.nv;
+  // One pass for A, b + g, the joint Jacobians, the COM and its Jacobian; a second-order pass at zero
+  // acceleration for the drifts.
+  pin::computeAllTerms(m, d, w.q, w.v);
+  pin::forwardKinematics(m, d, w.q, w.v, w.zero);
+  pin::updateFramePlacements(m, d);
+  pin::centerOfMass(m, d, pin::ACCELERATION, false);
+  d.M.triangularView<Eigen::StrictlyLower>() = d.M.transpose().triangularView<Eigen::StrictlyLower>();
+  RowMapMut(w.at(w.mass), nv, nv) = d.M;
+  Eigen::Map<Eigen::VectorXd>(w.at(w.bias), nv) = d.nle;
+  Eigen::Map<Eigen::Vector3d>(w.at(w.com_velocity)) = d.vcom[0];
+  Eigen::Map<Eigen::Vector3d>(w.at(w.com_drift)) = d.acom[0];
+  RowMapMut(w.at(w.com_jacobian), 3, nv) = d.Jcom;
+  write_positions(w);
+  for (size_t k = 0; k < w.frames.size(); ++k) {
+    w.jac6.setZero();
+    pin::getFrameJacobian(m, d, w.frames[k], pin::LOCAL_WORLD_ALIGNED, w.jac6);
+    RowMapMut(w.at(w.jacobian[k]), 6, nv) = w.jac6;
+    const pin::Motion vel = pin::getFrameVelocity(m, d, w.frames[k], pin::LOCAL_WORLD_ALIGNED);
+    const pin::Motion acc = pin::getFrameClassicalAcceleration(m, d, w.frames[k], pin::LOCAL_WORLD_ALIGNED);
+    Eigen::Map<pin::Motion::Vector6>(w.at(w.velocity[k])) = vel.toVector();
+    Eigen::Map<pin::Motion::Vector6>(w.at(w.drift[k])) = acc.toVector();
+  }
+  write_base_motion(w);
+}
+
+// The tasks' kinematics (control_core.tasks states each one's algebra). out: (dim, nv + 2) row-major.
+void com_task(Impl& w, double* out) {
+  const int nv = w.model.nv, stride = nv + 2;
+  const double* b = w.at(w.base);
+  const double *r = b, *p = b + 9, *bv = b + 12, *om = b + 15, *bd = b + 18;
+  const double wx = om[0], wy = om[1], wz = om[2];
+  const double* s = w.at(w.position[kSupportFrame]);
+  const double rx = s[0] - p[0], ry = s[1] - p[1], rz = s[2] - p[2];
+  const double ux = wy * rz - wz * ry, uy = wz * rx - wx * rz, uz = wx * ry - wy * rx;  // w x r
+  const double *c = w.at(w.com), *cv = w.at(w.com_velocity), *ca = w.at(w.com_drift);
+  const double d0 = c[0] - s[0], d1 = c[1] - s[1];
+  const double dd0 = cv[0] - bv[0] - ux, dd1 = cv[1] - bv[1] - uy;
+  const double dr0 = ca[0] - bd[0] - (wy * uz - wz * uy);
+  const double dr1 = ca[1] - bd[1] - (wz * ux - wx * uz);
+  const double* h = w.at(w.heading);
+  const double h0 = h[0], h1 = h[1], psi_dot = h[2], psi_ddot = h[3], g3 = h[4], g4 = h[5], g5 = h[6];
+  const double x0 = h0 * d0 + h1 * d1, x1 = h0 * d1 - h1 * d0;
+  const double y0 = h0 * dd0 + h1 * dd1, y1 = h0 * dd1 - h1 * dd0;
+  const double a0 = h0 * dr0 + h1 * dr1, a1 = h0 * dr1 - h1 * dr0;
+  const double r00 = r[0], r01 = r[1], r02 = r[2], r10 = r[3], r11 = r[4], r12 = r[5], r20 = r[6], r21 = r[7],
+               r22 = r[8];
+  const double s3 = rz * r10 - ry * r20, s4 = rz * r11 - ry * r21, s5 = rz * r12 - ry * r22;
+  const double t3 = rx * r20 - rz * r00, t4 = rx * r21 - rz * r01, t5 = rx * r22 - rz * r02;
+  const double* jc = w.at(w.com_jacobian);
+  double *row0 = out, *row1 = out + stride;
+  row0[0] = x0;
+  row1[0] = x1;
+  for (int j = 0; j < nv; ++j) {
+    row0[1 + j] = h0 * jc[j] + h1 * jc[nv + j];
+    row1[1 + j] = -h1 * jc[j] + h0 * jc[nv + j];
+  }
+  const double sub0[6] = {h0 * r00 + h1 * r10,      h0 * r01 + h1 * r11,      h0 * r02 + h1 * r12,
+                          h0 * s3 + h1 * t3 - x1 * g3, h0 * s4 + h1 * t4 - x1 * g4, h0 * s5 + h1 * t5 - x1 * g5};
+  const double sub1[6] = {h0 * r10 - h1 * r00,      h0 * r11 - h1 * r01,      h0 * r12 - h1 * r02,
+                          h0 * t3 - h1 * s3 + x0 * g3, h0 * t4 - h1 * s4 + x0 * g4, h0 * t5 - h1 * s5 + x0 * g5};
+  for (int j = 0; j < 6; ++j) {
+    row0[1 + j] -= sub0[j];
+    row1[1 + j] -= sub1[j];
+  }
+  row0[nv + 1] = a0 + 2 * psi_dot * y1 + psi_ddot * x1 - psi_dot * psi_dot * x0;
+  row1[nv + 1] = a1 - 2 * psi_dot * y0 - psi_ddot * x0 - psi_dot * psi_dot * x1;
+}
+
+void hand_guide_task(Impl& w, double* out) {
+  const int nv = w.model.nv, stride = nv + 2;
+  const double* b = w.at(w.base);
+  const double *r = b, *p = b + 9, *bv = b + 12, *om = b + 15, *bd = b + 18;
+  const double wx = om[0], wy = om[1], wz = om[2];
+  const double *hp = w.at(w.position[kHandFrame]), *hv = w.at(w.velocity[kHandFrame]),
+               *ha = w.at(w.drift[kHandFrame]);
+  const double rx = hp[0] - p[0], ry = hp[1] - p[1], rz = hp[2] - p[2];
+  // The base's angular drift is zero: xddot = R^T (rddot - w x (2 r_dot - w x r)).
+  const double ex = 2 * (hv[0] - bv[0]) - (wy * rz - wz * ry);
+  const double ey = 2 * (hv[1] - bv[1]) - (wz * rx - wx * rz);
+  const double ez = 2 * (hv[2] - bv[2]) - (wx * ry - wy * rx);
+  const double fx = ha[0] - bd[0] - (wy * ez - wz * ey);
+  const double fy = ha[1] - bd[1] - (wz * ex - wx * ez);
+  const double fz = ha[2] - bd[2] - (wx * ey - wy * ex);
+  const double* jh = w.at(w.jacobian[kHandFrame]);
+  for (int i = 0; i < 3; ++i) {  // row i of R^T: column i of R
+    double* row = out + i * stride;
+    const double c0 = r[i], c1 = r[3 + i], c2 = r[6 + i];
+    row[0] = c0 * rx + c1 * ry + c2 * rz;
+    // x depends on the joints only, so the free-flyer columns vanish; the joint columns of J_base are
+    // zero, which leaves R^T J_hand there.
+    for (int j = 0; j < 6; ++j) row[1 + j] = 0.0;
+    for (int j = 6; j < nv; ++j) row[1 + j] = c0 * jh[j] + c1 * jh[nv + j] + c2 * jh[2 * nv + j];
+    row[nv + 1] = c0 * fx + c1 * fy + c2 * fz;
+  }
+}
+
+void hand_world_task(Impl& w, double* out) {
+  const int nv = w.model.nv, stride = nv + 2;
+  const double *hp = w.at(w.position[kHandFrame]), *ha = w.at(w.drift[kHandFrame]),
+               *jh = w.at(w.jacobian[kHandFrame]);
+  for (int i = 0; i < 3; ++i) {
+    double* row = out + i * stride;
+    row[0] = hp[i];
+    std::copy_n(jh + i * nv, nv, row + 1);
+    row[nv + 1] = ha[i];
+  }
+}
+
+// The heading row: psi, J_psi (on the free flyer's angular columns) and psi_ddot.
+void heading_row(Impl& w, double* row) {
+  const int nv = w.model.nv;
+  const double* h = w.at(w.heading);
+  row[0] = std::atan2(h[1], h[0]);
+  std::fill_n(row + 1, nv, 0.0);
+  std::copy_n(h + 4, 3, row + 4);  // columns 3..5 of J
+  row[nv + 1] = h[3];
+}
+
+void base_task(Impl& w, double* out) {
+  const int nv = w.model.nv, stride = nv + 2;
+  const double* b = w.at(w.base);
+  for (int i = 0; i < 2; ++i) {  // the origin's world x, y velocity is R v_local
+    double* row = out + i * stride;
+    row[0] = b[9 + i];
+    std::fill_n(row + 1, nv, 0.0);
+    std::copy_n(b + 3 * i, 3, row + 1);
+    row[nv + 1] = b[18 + i];
+  }
+  heading_row(w, out + 2 * stride);
+}
+
+constexpr int kTaskDims[] = {2, 3, 3, 3, 1};
+
+int workspace_init(WorkspaceObject* self, PyObject* args, PyObject* kwargs) {
+  static const char* names[] = {"joints", "frames", "gravity", "armature", nullptr};
+  PyObject *j_obj, *f_obj, *g_obj, *a_obj;
+  if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOO", const_cast<char**>(names), &j_obj, &f_obj, &g_obj,
+                                   &a_obj)) {
+    return -1;
+  }
+  Buffer joints, frames, gravity, armature;
+  if (!joints.get(j_obj, "joints", -1, kJointColumns, false) || !frames.get(f_obj, "frames", -1, kFrameColumns, false) ||
+      !gravity.get(g_obj, "gravity", 3, 1, false) || !armature.get(a_obj, "armature", -1, 1, false)) {
+    return -1;
+  }
+  if (self->impl != nullptr) {
+    PyErr_SetString(PyExc_RuntimeError, "Workspace is initialised once");
+    return -1;
+  }
+  auto w = std::make_unique<Impl>();
+  try {
+    if (!build_model(*w, joints, frames, gravity.data(), armature)) return -1;
+    w->data = std::make_unique<pin::Data>(w->model);
+    w->q = pin::neutral(w->model);
+    w->v = w->zero = Eigen::VectorXd::Zero(w->model.nv);
+    w->jac6 = pin::Data::Matrix6x::Zero(6, w->model.nv);
+    build_layout(*w);
+  } catch (const std::exception& e) {
+    PyErr_Format(PyExc_ValueError, "Workspace: Pinocchio refused the model: %s", e.what());
+    return -1;
+  }
+  self->impl = w.release();
+  return 0;
+}
+
+void workspace_dealloc(WorkspaceObject* self) {
+  delete self->impl;
+  Py_TYPE(self)->tp_free(reinterpret_cast<PyObject*>(self));
+}
+
+Impl* checked(WorkspaceObject* self) {
+  if (self->impl == nullptr) PyErr_SetString(PyExc_RuntimeError, "Workspace was not initialised");
+  return self->impl;
+}
+
+bool read_q(Impl& w, PyObject* q_obj) {
+  Buffer q;
+  if (!q.get(q_obj, "q", w.model.nq, 1, false)) return false;
+  w.q = Eigen::Map<const Eigen::VectorXd>(q.data(), w.model.nq);
+  return true;
+}
+
+PyObject* workspace_update(WorkspaceObject* self, PyObject* args) {
+  PyObject *q_obj, *v_obj;
+  if (!PyArg_ParseTuple(args, "OO", &q_obj, &v_obj)) return nullptr;
+  Impl* w = checked(self);
+  if (w == nullptr || !read_q(*w, q_obj)) return nullptr;
+  Buffer v;
+  if (!v.get(v_obj, "v", w->model.nv, 1, false)) return nullptr;
+  w->v = Eigen::Map<const Eigen::VectorXd>(v.data(), w->model.nv);
+  update_all(*w);
+  Py_RETURN_NONE;
+}
+
+PyObject* workspace_update_positions(WorkspaceObject* self, PyObject* args) {
+  PyObject* q_obj;
+  if (!PyArg_ParseTuple(args, "O", &q_obj)) return nullptr;
+  Impl* w = checked(self);
+  if (w == nullptr || !read_q(*w, q_obj)) return nullptr;
+  pin::centerOfMass(w->model, *w->data, w->q, false);  // the forward kinematics, then the COM
+  pin::updateFramePlacements(w->model, *w->data);
+  write_positions(*w);
+  Py_RETURN_NONE;
+}
+
+PyObject* workspace_task(WorkspaceObject* self, PyObject* args) {
+  int kind;
+  PyObject* out_obj;
+  if (!PyArg_ParseTuple(args, "iO", &kind, &out_obj)) return nullptr;
+  Impl* w = checked(self);
+  if (w == nullptr) return nullptr;
+  if (kind < kCom || kind > kHeading) {
+    PyErr_Format(PyExc_ValueError, "task kind %d: must be in [%d, %d]", kind, kCom, kHeading);
+    return nullptr;
+  }
+  Buffer out;
+  if (!out.get(out_obj, "out", kTaskDims[kind], w->model.nv + 2, true)) return nullptr;
+  switch (kind) {
+    case kCom: com_task(*w, out.data()); break;
+    case kHandGuide: hand_guide_task(*w, out.data()); break;
+    case kHandWorld: hand_world_task(*w, out.data()); break;
+    case kBase: base_task(*w, out.data()); break;
+    default: heading_row(*w, out.data()); break;
+  }
+  Py_RETURN_NONE;
+}
+
+PyObject* workspace_layout(WorkspaceObject* self, void*) {
+  Impl* w = checked(self);
+  if (w == nullptr) return nullptr;
+  PyObject* dict = PyDict_New();
+  if (dict == nullptr) return nullptr;
+  for (const auto& [name, slot] : w->layout) {
+    PyObject* value = Py_BuildValue("(nnn)", slot.offset, slot.rows, slot.cols);
+    if (value == nullptr || PyDict_SetItemString(dict, name.c_str(), value) < 0) {
+      Py_XDECREF(value);
+      Py_DECREF(dict);
+      return nullptr;
+    }
+    Py_DECREF(value);
+  }
+  return dict;
+}
+
+// The block, read-only: Python reads it through numpy views (np.frombuffer), never writes it.
+int workspace_getbuffer(WorkspaceObject* self, Py_buffer* view, int flags) {
+  Impl* w = checked(self);
+  if (w == nullptr) {
+    view->obj = nullptr;
+    return -1;
+  }
+  return PyBuffer_FillInfo(view, reinterpret_cast<PyObject*>(self), w->block.data(),
+                           static_cast<Py_ssize_t>(w->block.size() * sizeof(double)), 1, flags);
+}
+
+PyBufferProcs workspace_buffer = {reinterpret_cast<getbufferproc>(workspace_getbuffer), nullptr};
+
+PyMethodDef workspace_methods[] = {
+    {"update", reinterpret_cast<PyCFunction>(workspace_update), METH_VARARGS,
+     "update(q (nq,), v (nv,)): every term of the tick"},
+    {"update_positions", reinterpret_cast<PyCFunction>(workspace_update_positions), METH_VARARGS,
+     "update_positions(q (nq,)): placements, the COM and the base's rotation and position alone"},
+    {"task", reinterpret_cast<PyCFunction>(workspace_task), METH_VARARGS,
+     "task(kind, out (dim, nv + 2)): a task's [x | J | Jdot v] (kinds: TASK_COM, ...)"},
+    {nullptr, nullptr, 0, nullptr}};
+
+PyGetSetDef workspace_getset[] = {
+    {"layout", reinterpret_cast<getter>(workspace_layout), nullptr,
+     "{name: (offset, rows, cols)}: where each output lies in the block of doubles", nullptr},
+    {nullptr, nullptr, nullptr, nullptr, nullptr}};
+
+PyTypeObject WorkspaceType = {PyVarObject_HEAD_INIT(nullptr, 0)};
+
+PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_dynamics",
+                          "The per-tick model terms and the tasks' kinematics, compiled.", -1, nullptr};
+
+}  // namespace
+
+PyMODINIT_FUNC PyInit__dynamics() {
+  WorkspaceType.tp_name = "control_core._dynamics.Workspace";
+  WorkspaceType.tp_basicsize = sizeof(WorkspaceObject);
+  WorkspaceType.tp_flags = Py_TPFLAGS_DEFAULT;
+  WorkspaceType.tp_doc =
+      "Workspace(joints, frames, gravity, armature): Pinocchio's per-tick terms (control_core.dynamics)";
+  WorkspaceType.tp_new = PyType_GenericNew;
+  WorkspaceType.tp_init = reinterpret_cast<initproc>(workspace_init);
+  WorkspaceType.tp_dealloc = reinterpret_cast<destructor>(workspace_dealloc);
+  WorkspaceType.tp_methods = workspace_methods;
+  WorkspaceType.tp_getset = workspace_getset;
+  WorkspaceType.tp_as_buffer = &workspace_buffer;
+  if (PyType_Ready(&WorkspaceType) < 0) return nullptr;
+  PyObject* m = PyModule_Create(&module_def);
+  if (m == nullptr) return nullptr;
+  const std::pair<const char*, int> constants[] = {
+      {"FREE_FLYER", kFreeFlyer}, {"RX", kRX},           {"RY", kRY},
+      {"RZ", kRZ},                {"REVOLUTE", kRevolute}, {"TASK_COM", kCom},
+      {"TASK_HAND_GUIDE", kHandGuide}, {"TASK_HAND_WORLD", kHandWorld}, {"TASK_BASE", kBase},
+      {"TASK_HEADING", kHeading}};
+  for (const auto& [name, value] : constants) {
+    if (PyModule_AddIntConstant(m, name, value) < 0) {
+      Py_DECREF(m);
+      return nullptr;
+    }
+  }
+  Py_INCREF(&WorkspaceType);
+  if (PyModule_AddObject(m, "Workspace", reinterpret_cast<PyObject*>(&WorkspaceType)) < 0) {
+    Py_DECREF(&WorkspaceType);
+    Py_DECREF(m);
+    return nullptr;
+  }
+  return m;
+}
