@@ -1,6 +1,7 @@
 """The compiled modules of control_core (each file says why it is compiled).
 
 - control_core/_hierarchy.cpp: the controller's level loop, on Eigen;
+- control_core/_constraints.cpp: the constrained actuated dynamics of a tick, on Eigen;
 - control_core/_dynamics.cpp: the per-tick model terms and the tasks' kinematics, on Pinocchio's
   C++ API, header-only (nothing links against Pinocchio's libraries).
 
@@ -32,6 +33,14 @@ setup(
         Extension(
             "control_core._hierarchy",
             sources=["control_core/_hierarchy.cpp"],
+            depends=["control_core/_buffer.hpp"],
+            include_dirs=[cmeel_include("cmeel-eigen") + "/eigen3"],
+            language="c++",
+            extra_compile_args=FLAGS,
+        ),
+        Extension(
+            "control_core._constraints",
+            sources=["control_core/_constraints.cpp"],
             depends=["control_core/_buffer.hpp"],
             include_dirs=[cmeel_include("cmeel-eigen") + "/eigen3"],
             language="c++",

@@ -7,8 +7,10 @@
 
 #include <Eigen/Core>
 #include <cstdio>
+#include <map>
 #include <string>
 #include <string_view>
+#include <vector>
 
 namespace control_core {
 
@@ -59,6 +61,50 @@ class Buffer {
  private:
   Py_buffer view_;
   Py_ssize_t rows_ = 0;
+};
+
+// Named outputs in one block of doubles, which Python reads through numpy views (np.frombuffer on the
+// owning object, then a slice per name): the owner exports it read-only by the buffer protocol, so the
+// views keep the owner alive and cannot write. Slots are added once, before any view is taken.
+class Block {
+ public:
+  struct Slot {
+    Py_ssize_t offset, rows, cols;
+  };
+
+  Py_ssize_t add(const std::string& name, Py_ssize_t rows, Py_ssize_t cols) {
+    const Py_ssize_t offset = static_cast<Py_ssize_t>(data_.size());
+    slots_[name] = Slot{offset, rows, cols};
+    data_.resize(data_.size() + rows * cols, 0.0);
+    return offset;
+  }
+  double* at(Py_ssize_t offset) { return data_.data() + offset; }
+  RowMapMut view(Py_ssize_t offset, Py_ssize_t rows, Py_ssize_t cols) { return RowMapMut(at(offset), rows, cols); }
+
+  // {name: (offset, rows, cols)}, or nullptr with the Python error set.
+  PyObject* layout() const {
+    PyObject* dict = PyDict_New();
+    if (dict == nullptr) return nullptr;
+    for (const auto& [name, slot] : slots_) {
+      PyObject* value = Py_BuildValue("(nnn)", slot.offset, slot.rows, slot.cols);
+      if (value == nullptr || PyDict_SetItemString(dict, name.c_str(), value) < 0) {
+        Py_XDECREF(value);
+        Py_DECREF(dict);
+        return nullptr;
+      }
+      Py_DECREF(value);
+    }
+    return dict;
+  }
+
+  int export_to(PyObject* owner, Py_buffer* view, int flags) {
+    return PyBuffer_FillInfo(view, owner, data_.data(), static_cast<Py_ssize_t>(data_.size() * sizeof(double)), 1,
+                             flags);
+  }
+
+ private:
+  std::vector<double> data_;
+  std::map<std::string, Slot> slots_;
 };
 
 }  // namespace control_core

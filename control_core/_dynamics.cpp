@@ -33,7 +33,6 @@
 #include <pinocchio/spatial.hpp>
 
 #include <cmath>
-#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -51,29 +50,19 @@ constexpr int kJointColumns = 30;
 constexpr int kFrameColumns = 13;
 constexpr int kBaseFrame = 0, kHandFrame = 1, kSupportFrame = 2;
 
-struct Slot {
-  Py_ssize_t offset, rows, cols;
-};
-
 struct Impl {
   pin::Model model;
   std::unique_ptr<pin::Data> data;
   std::vector<pin::FrameIndex> frames;
-  std::vector<double> block;
-  std::map<std::string, Slot> layout;
+  control_core::Block block;
   Eigen::VectorXd q, v, zero;
   pin::Data::Matrix6x jac6;
   // Offsets into the block.
   Py_ssize_t mass, bias, com, com_velocity, com_drift, com_jacobian, base, heading;
   std::vector<Py_ssize_t> position, rotation, jacobian, velocity, drift;
 
-  Py_ssize_t add(const std::string& name, Py_ssize_t rows, Py_ssize_t cols) {
-    const Py_ssize_t offset = static_cast<Py_ssize_t>(block.size());
-    layout[name] = Slot{offset, rows, cols};
-    block.resize(block.size() + rows * cols, 0.0);
-    return offset;
-  }
-  double* at(Py_ssize_t offset) { return block.data() + offset; }
+  Py_ssize_t add(const std::string& name, Py_ssize_t rows, Py_ssize_t cols) { return block.add(name, rows, cols); }
+  double* at(Py_ssize_t offset) { return block.at(offset); }
 };
 
 struct WorkspaceObject {
@@ -444,19 +433,7 @@ PyObject* workspace_task(WorkspaceObject* self, PyObject* args) {
 
 PyObject* workspace_layout(WorkspaceObject* self, void*) {
   Impl* w = checked(self);
-  if (w == nullptr) return nullptr;
-  PyObject* dict = PyDict_New();
-  if (dict == nullptr) return nullptr;
-  for (const auto& [name, slot] : w->layout) {
-    PyObject* value = Py_BuildValue("(nnn)", slot.offset, slot.rows, slot.cols);
-    if (value == nullptr || PyDict_SetItemString(dict, name.c_str(), value) < 0) {
-      Py_XDECREF(value);
-      Py_DECREF(dict);
-      return nullptr;
-    }
-    Py_DECREF(value);
-  }
-  return dict;
+  return w == nullptr ? nullptr : w->block.layout();
 }
 
 // The block, read-only: Python reads it through numpy views (np.frombuffer), never writes it.
@@ -466,8 +443,7 @@ int workspace_getbuffer(WorkspaceObject* self, Py_buffer* view, int flags) {
     view->obj = nullptr;
     return -1;
   }
-  return PyBuffer_FillInfo(view, reinterpret_cast<PyObject*>(self), w->block.data(),
-                           static_cast<Py_ssize_t>(w->block.size() * sizeof(double)), 1, flags);
+  return w->block.export_to(reinterpret_cast<PyObject*>(self), view, flags);
 }
 
 PyBufferProcs workspace_buffer = {reinterpret_cast<getbufferproc>(workspace_getbuffer), nullptr};

@@ -44,6 +44,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from control_core import _constraints
 from control_core.dynamics import RobotDynamics
 from control_core.linalg import cross_rows, psd_pinv, spd_inverse
 
@@ -69,6 +70,7 @@ class _LockState(NamedTuple):
     drift: np.ndarray  # Jdot_c qdot (rows,): zero
     unbar: np.ndarray  # G = UNbar_c (nv, 12)
     free: np.ndarray  # the actuated indices that move (12 or 9)
+    free_mask: np.ndarray  # (12,) 1.0 where the actuated coordinate moves, 0.0 where braked
     normal_rows: np.ndarray  # rows [2, 4, 6] of (J_c J_c^T)^-1 J_c (3, nv): constraint forces from residuals
     normal_act: np.ndarray  # their actuated columns (3, 12): how torques enter those forces directly
 
@@ -96,13 +98,24 @@ class ConstrainedDynamics:
         # UNbar_c's wheel columns with the wheels free (the other base rows are zero: the contacts).
         self.wheels_to_planar_twist = self._states[False].unbar[[0, 1, 5], :3].copy()
         self.wheels_to_planar_twist.setflags(write=False)
-        self.phi = np.zeros((self.n_act, self.n_act))
-        self._no_external = np.zeros(self.n_act)
-        self._no_external.setflags(write=False)
-        self.external, self.external_acceleration = None, self._no_external
+        # The reduction runs compiled (control_core/_constraints.cpp); its outputs are read-only views,
+        # valid until the next update: whoever keeps one across ticks copies it.
+        self._reduction = _constraints.Reduction(nv, self.n_act)
+        block = np.frombuffer(self._reduction, dtype=float)
+        views = {
+            name: block[offset : offset + rows * cols].reshape((rows, cols) if cols > 1 else (rows,))
+            for name, (offset, rows, cols) in self._reduction.layout.items()
+        }
+        # A G (nv, 12); M_r (12, 12), SPD on the free block; phi* (12, 12); G^T (b + g) (12,);
+        # w = phi* G^T (b + g) (12,): qddot_act = phi* tau - w; phi* G^T f (12,) of the external force.
+        self._mass_unbar, self.reduced_mass, self.phi = views["mass_unbar"], views["reduced_mass"], views["phi"]
+        self.reduced_bias, self.bias_acceleration = views["reduced_bias"], views["bias_acceleration"]
+        self.external_acceleration = views["external_acceleration"]
         # (12, 3): w - phi* G^T f twice, then w: the task biases of the controller's three torque
         # columns (control_core.controller) in one product.
-        self.bias_columns = np.zeros((self.n_act, 3))
+        self.bias_columns = views["bias_columns"]
+        self._normal_base, self._normal_gain = views["normal_base"], views["normal_gain"]
+        self.external = None
         self.set_wheels_locked(False)
 
     def _lock_state(self, jc: np.ndarray, free: np.ndarray) -> _LockState:
@@ -113,7 +126,10 @@ class ConstrainedDynamics:
         unbar = np.zeros((nv, self.n_act))
         unbar[:, free] = np.linalg.solve(square, np.vstack([np.zeros((len(jc), len(free))), np.eye(len(free))]))
         left = np.linalg.solve(jc @ jc.T, jc)[self.NORMAL_ROWS]
-        state = _LockState(jc, np.zeros(len(jc)), unbar, free, left, left[:, self._actuated_v])
+        mask = np.zeros(self.n_act)
+        mask[free] = 1.0
+        left_act = np.ascontiguousarray(left[:, self._actuated_v])  # the kernel reads C-contiguous arrays
+        state = _LockState(jc, np.zeros(len(jc)), unbar, free, mask, left, left_act)
         for array in state:
             array.setflags(write=False)
         return state
@@ -138,26 +154,14 @@ class ConstrainedDynamics:
 
         Any external force set before is dropped (set_external after this, each tick)."""
         s, dyn = self._state, self.dyn
-        self._mass_unbar = dyn.mass @ s.unbar  # A G (nv, 12)
-        self.reduced_mass = reduced = s.unbar.T @ self._mass_unbar  # M_r, SPD on the free block
-        if self.wheels_locked:
-            free = s.free
-            self.phi = np.zeros_like(reduced)
-            self.phi[free[:, None], free] = spd_inverse(reduced[free[:, None], free])
-        else:
-            self.phi = spd_inverse(reduced)
-        self.reduced_bias = s.unbar.T @ dyn.bias  # G^T (b + g) (12,)
-        self.bias_acceleration = w = self.phi @ self.reduced_bias  # qddot_act = phi* tau - w
+        self._reduction.update(dyn.mass, dyn.bias, s.unbar, s.free_mask)
         self.external = None
-        self.external_acceleration = self._no_external
-        self.bias_columns[:] = w[:, None]
 
     def set_external(self, generalized_force: np.ndarray) -> None:
         """A known external generalized force (nv,) N / N m this tick (e.g. J_hand^T F): its acceleration
         phi* G^T f (12,) is what it adds to qddot_act."""
         self.external = generalized_force
-        self.external_acceleration = self.phi @ (self.unbar_c.T @ generalized_force)
-        self.bias_columns[:, :2] = (self.bias_acceleration - self.external_acceleration)[:, None]
+        self._reduction.set_external(generalized_force)
 
     def forward_dynamics(self, tau: np.ndarray, external: np.ndarray | None = None) -> np.ndarray:
         """qddot (nv,) of eq. (4) for actuated torques tau (12,), the external force set this tick and a
@@ -171,14 +175,12 @@ class ConstrainedDynamics:
 
         With qddot = G (phi* tau - w + phi* G^T f) under an external force f, the constraint force
         J_c^T lambda is the residual U^T tau + f - (b + g) - A qddot, and the ground pushes along n
-        with -lambda.
+        with -lambda: base = R (b + g) - R A G (w - phi* G^T f) - R f and k_act = R U^T - R A G phi*,
+        R the normal rows of (J_c J_c^T)^-1 J_c. (Read-only views, valid until the next call.)
         """
         s = self._state
-        lag = s.normal_rows @ self._mass_unbar  # (3, 12)
-        base = s.normal_rows @ self.dyn.bias - lag @ self.bias_columns[:, 0]  # w - phi* G^T f
-        if self.external is not None:
-            base = base - s.normal_rows @ self.external
-        return base, s.normal_act - lag @ self.phi
+        self._reduction.normal_force_terms(s.normal_rows, s.normal_act)
+        return self._normal_base, self._normal_gain
 
     def projections(self) -> Projections:
         """The paper's projections at the dynamics' state, computed the paper's way from A^-1."""

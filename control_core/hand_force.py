@@ -64,5 +64,6 @@ class HandForceObserver:
                 self.force = np.minimum(np.maximum(force, -self.max_force), self.max_force)
         dyn = cons.dyn
         hand = dyn.frame_jacobian(dyn.cm.hand_frame)[:3] @ cons.unbar_c
-        self._previous = (cons.reduced_mass, cons.reduced_bias, hand, qdot_act.copy())
+        # Copies: the reduction's outputs are views that the next tick overwrites.
+        self._previous = (cons.reduced_mass.copy(), cons.reduced_bias.copy(), hand, qdot_act.copy())
         return self.force

@@ -60,6 +60,27 @@ def test_reduced_dynamics_are_the_papers_projections(controller_model, states, l
         assert np.allclose(s.ctrl.normal_forces(tau), -lam[c.NORMAL_ROWS], atol=1e-7)
 
 
+@pytest.mark.parametrize("locked", [False, True], ids=["wheels_free", "wheels_locked"])
+def test_a_known_external_force_enters_the_reduced_dynamics(controller_model, states, locked):
+    """With an external generalized force f set, eq. (4) gains N_c^T f and the constraint forces
+    Jbar_c^T f: the reduced forward dynamics and the predicted wheel loads against the full model."""
+    s = Stack(controller_model)
+    s.cons.set_wheels_locked(locked)
+    rng = np.random.default_rng(8)
+    for q, qdot_act in states[:5]:
+        s.set_state(q, qdot_act)
+        c, p = s.cons, s.cons.projections()
+        force = s.dyn.frame_jacobian(controller_model.hand_frame)[:3].T @ rng.normal(scale=40.0, size=3)
+        c.set_external(force)
+        a_inv = np.linalg.inv(s.dyn.mass)
+        tau = rng.normal(scale=20.0, size=12)
+        drive = np.eye(s.dyn.nv)[controller_model.actuated_v].T @ tau + force - s.dyn.bias
+        assert np.allclose(c.forward_dynamics(tau), a_inv @ p.null_c.T @ drive, atol=1e-8)
+        assert np.allclose(s.ctrl.normal_forces(tau), -(p.jbar_c.T @ drive)[c.NORMAL_ROWS], atol=1e-7)
+        c.update()  # a new tick forgets the force
+        assert c.external is None and not c.external_acceleration.any()
+
+
 def test_mass_matrix_is_symmetric(controller_model, states):
     """computeAllTerms fills both triangles of A: the reduced dynamics read it whole."""
     s = Stack(controller_model)

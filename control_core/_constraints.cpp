@@ -1,0 +1,238 @@
+// The constrained actuated dynamics of one tick (control_core.constraints), compiled (Eigen).
+//
+// Why compiled: the reduction is a handful of products of matrices of at most 19 x 19 and one 12 x 12
+// Cholesky inverse; through numpy each is a call of a few microseconds, about a tenth of the tick
+// (benchmarks/control_step.py). The algebra is control_core.constraints' docstring; the tests check it
+// against the paper's projections (tests/test_controller_exact.py).
+//
+//   r = Reduction(nv, n)
+//   r.layout: {name: (offset, rows, cols)} into the block of doubles the object exports read-only
+//   r.update(mass (nv, nv), bias (nv,), unbar (nv, n), free (n,)): M_r, phi*, G^T (b + g), w
+//   r.set_external(force (nv,)): a known external generalized force this tick
+//   r.normal_force_terms(normal_rows (3, nv), normal_act (3, n)): wheel normal forces base - k tau
+//
+// free: 1.0 where the actuated coordinate moves, 0.0 where it is braked (its row and column of phi*
+// are zero). A reduced mass that is not positive definite (or not finite) gives NaN in phi*, which the
+// controller's guard turns into holding the last torque.
+
+#include "_buffer.hpp"
+
+#include <Eigen/Dense>
+#include <limits>
+#include <memory>
+#include <string>
+
+namespace {
+
+using control_core::Buffer;
+using control_core::RowMap;
+using control_core::RowMapMut;
+using Matrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+constexpr int kMaxN = 16;  // the actuated coordinates: fixed-capacity temporaries, no allocation a tick
+using Small = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxN, kMaxN>;
+
+struct Impl {
+  int nv, n;
+  control_core::Block block;
+  Py_ssize_t mass_unbar, reduced_mass, phi, reduced_bias, bias_acceleration, external_acceleration, bias_columns,
+      normal_base, normal_gain;
+  Eigen::VectorXd bias, external;  // b + g and the external force of this tick (nv,)
+  bool has_external = false;
+  Matrix unbar;                    // G (nv, n) of this tick
+
+  Py_ssize_t add(const std::string& name, Py_ssize_t rows, Py_ssize_t cols) { return block.add(name, rows, cols); }
+  RowMapMut view(Py_ssize_t offset, Py_ssize_t rows, Py_ssize_t cols) { return block.view(offset, rows, cols); }
+};
+
+struct ReductionObject {
+  PyObject_HEAD
+  Impl* impl;
+};
+
+int reduction_init(ReductionObject* self, PyObject* args, PyObject* kwargs) {
+  static const char* names[] = {"nv", "n", nullptr};
+  int nv, n;
+  if (!PyArg_ParseTupleAndKeywords(args, kwargs, "ii", const_cast<char**>(names), &nv, &n)) return -1;
+  if (nv < 1 || n < 1 || n > nv || n > kMaxN) {
+    PyErr_Format(PyExc_ValueError, "nv %d, n %d: need 1 <= n <= nv and n <= %d", nv, n, kMaxN);
+    return -1;
+  }
+  if (self->impl != nullptr) {
+    PyErr_SetString(PyExc_RuntimeError, "Reduction is initialised once");
+    return -1;
+  }
+  auto w = std::make_unique<Impl>();
+  w->nv = nv;
+  w->n = n;
+  w->mass_unbar = w->add("mass_unbar", nv, n);  // A G
+  w->reduced_mass = w->add("reduced_mass", n, n);  // M_r = G^T A G
+  w->phi = w->add("phi", n, n);  // M_r^-1 on the free block
+  w->reduced_bias = w->add("reduced_bias", n, 1);  // G^T (b + g)
+  w->bias_acceleration = w->add("bias_acceleration", n, 1);  // w = phi* G^T (b + g)
+  w->external_acceleration = w->add("external_acceleration", n, 1);  // phi* G^T f
+  w->bias_columns = w->add("bias_columns", n, 3);  // w - phi* G^T f twice, then w
+  w->normal_base = w->add("normal_base", 3, 1);
+  w->normal_gain = w->add("normal_gain", 3, n);
+  w->bias = w->external = Eigen::VectorXd::Zero(nv);
+  w->unbar = Matrix::Zero(nv, n);
+  self->impl = w.release();
+  return 0;
+}
+
+void reduction_dealloc(ReductionObject* self) {
+  delete self->impl;
+  Py_TYPE(self)->tp_free(reinterpret_cast<PyObject*>(self));
+}
+
+Impl* checked(ReductionObject* self) {
+  if (self->impl == nullptr) PyErr_SetString(PyExc_RuntimeError, "Reduction was not initialised");
+  return self->impl;
+}
+
+PyObject* reduction_update(ReductionObject* self, PyObject* args) {
+  PyObject *m_obj, *b_obj, *g_obj, *f_obj;
+  if (!PyArg_ParseTuple(args, "OOOO", &m_obj, &b_obj, &g_obj, &f_obj)) return nullptr;
+  Impl* w = checked(self);
+  if (w == nullptr) return nullptr;
+  const int nv = w->nv, n = w->n;
+  Buffer mass, bias, unbar, free;
+  if (!mass.get(m_obj, "mass", nv, nv, false) || !bias.get(b_obj, "bias", nv, 1, false) ||
+      !unbar.get(g_obj, "unbar", nv, n, false) || !free.get(f_obj, "free", n, 1, false)) {
+    return nullptr;
+  }
+  w->unbar = RowMap(unbar.data(), nv, n);
+  w->bias = Eigen::Map<const Eigen::VectorXd>(bias.data(), nv);
+  auto mass_unbar = w->view(w->mass_unbar, nv, n);
+  auto reduced = w->view(w->reduced_mass, n, n);
+  auto phi = w->view(w->phi, n, n);
+  mass_unbar.noalias() = RowMap(mass.data(), nv, nv) * w->unbar;
+  reduced.noalias() = w->unbar.transpose() * mass_unbar;
+  // The free block of M_r: SPD there (the braked coordinates' rows and columns are zero).
+  int moving[kMaxN];
+  int k = 0;
+  for (int i = 0; i < n; ++i) {
+    if (free.data()[i] != 0.0) moving[k++] = i;
+  }
+  Small block(k, k);
+  for (int i = 0; i < k; ++i) {
+    for (int j = 0; j < k; ++j) block(i, j) = reduced(moving[i], moving[j]);
+  }
+  Eigen::LLT<Small> llt(block);
+  phi.setZero();
+  if (llt.info() != Eigen::Success || !block.allFinite()) {
+    phi.setConstant(std::numeric_limits<double>::quiet_NaN());
+  } else {
+    const Small inverse = llt.solve(Small::Identity(k, k));
+    for (int i = 0; i < k; ++i) {
+      for (int j = 0; j < k; ++j) phi(moving[i], moving[j]) = 0.5 * (inverse(i, j) + inverse(j, i));
+    }
+  }
+  auto reduced_bias = w->view(w->reduced_bias, n, 1);
+  auto bias_acceleration = w->view(w->bias_acceleration, n, 1);
+  reduced_bias.noalias() = w->unbar.transpose() * w->bias;
+  bias_acceleration.noalias() = phi * reduced_bias;
+  w->view(w->external_acceleration, n, 1).setZero();
+  w->view(w->bias_columns, n, 3) = bias_acceleration.replicate(1, 3);
+  w->has_external = false;
+  Py_RETURN_NONE;
+}
+
+PyObject* reduction_set_external(ReductionObject* self, PyObject* args) {
+  PyObject* f_obj;
+  if (!PyArg_ParseTuple(args, "O", &f_obj)) return nullptr;
+  Impl* w = checked(self);
+  if (w == nullptr) return nullptr;
+  const int nv = w->nv, n = w->n;
+  Buffer force;
+  if (!force.get(f_obj, "force", nv, 1, false)) return nullptr;
+  w->external = Eigen::Map<const Eigen::VectorXd>(force.data(), nv);
+  w->has_external = true;
+  auto external_acceleration = w->view(w->external_acceleration, n, 1);
+  external_acceleration.noalias() = w->view(w->phi, n, n) * (w->unbar.transpose() * w->external);
+  auto columns = w->view(w->bias_columns, n, 3);
+  columns.leftCols(2) = (w->view(w->bias_acceleration, n, 1) - external_acceleration).replicate(1, 2);
+  Py_RETURN_NONE;
+}
+
+// f = base - k tau with base = R (b + g) - R A G (w - phi* G^T f) - R f and k = R_act - R A G phi*,
+// R the normal rows of (J_c J_c^T)^-1 J_c: control_core.constraints.ConstrainedDynamics.normal_force_terms.
+PyObject* reduction_normal_force_terms(ReductionObject* self, PyObject* args) {
+  PyObject *r_obj, *a_obj;
+  if (!PyArg_ParseTuple(args, "OO", &r_obj, &a_obj)) return nullptr;
+  Impl* w = checked(self);
+  if (w == nullptr) return nullptr;
+  const int nv = w->nv, n = w->n;
+  Buffer rows, act;
+  if (!rows.get(r_obj, "normal_rows", 3, nv, false) || !act.get(a_obj, "normal_act", 3, n, false)) return nullptr;
+  const RowMap r(rows.data(), 3, nv);
+  Eigen::Matrix<double, 3, Eigen::Dynamic, Eigen::RowMajor, 3, kMaxN> lag(3, n);
+  lag.noalias() = r * w->view(w->mass_unbar, nv, n);
+  auto base = w->view(w->normal_base, 3, 1);
+  base.noalias() = r * w->bias;
+  base.noalias() -= lag * w->view(w->bias_columns, n, 3).col(0);
+  if (w->has_external) base.noalias() -= r * w->external;
+  auto gain = w->view(w->normal_gain, 3, n);
+  gain = RowMap(act.data(), 3, n);
+  gain.noalias() -= lag * w->view(w->phi, n, n);
+  Py_RETURN_NONE;
+}
+
+PyObject* reduction_layout(ReductionObject* self, void*) {
+  Impl* w = checked(self);
+  return w == nullptr ? nullptr : w->block.layout();
+}
+
+int reduction_getbuffer(ReductionObject* self, Py_buffer* view, int flags) {
+  Impl* w = checked(self);
+  if (w == nullptr) {
+    view->obj = nullptr;
+    return -1;
+  }
+  return w->block.export_to(reinterpret_cast<PyObject*>(self), view, flags);
+}
+
+PyBufferProcs reduction_buffer = {reinterpret_cast<getbufferproc>(reduction_getbuffer), nullptr};
+
+PyMethodDef reduction_methods[] = {
+    {"update", reinterpret_cast<PyCFunction>(reduction_update), METH_VARARGS,
+     "update(mass (nv, nv), bias (nv,), unbar (nv, n), free (n,)): M_r, phi*, G^T (b + g), w"},
+    {"set_external", reinterpret_cast<PyCFunction>(reduction_set_external), METH_VARARGS,
+     "set_external(force (nv,)): its acceleration phi* G^T f and the bias columns"},
+    {"normal_force_terms", reinterpret_cast<PyCFunction>(reduction_normal_force_terms), METH_VARARGS,
+     "normal_force_terms(normal_rows (3, nv), normal_act (3, n)): normal_base and normal_gain"},
+    {nullptr, nullptr, 0, nullptr}};
+
+PyGetSetDef reduction_getset[] = {
+    {"layout", reinterpret_cast<getter>(reduction_layout), nullptr,
+     "{name: (offset, rows, cols)}: where each output lies in the block of doubles", nullptr},
+    {nullptr, nullptr, nullptr, nullptr, nullptr}};
+
+PyTypeObject ReductionType = {PyVarObject_HEAD_INIT(nullptr, 0)};
+
+PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_constraints",
+                          "The constrained actuated dynamics of one tick, compiled.", -1, nullptr};
+
+}  // namespace
+
+PyMODINIT_FUNC PyInit__constraints() {
+  ReductionType.tp_name = "control_core._constraints.Reduction";
+  ReductionType.tp_basicsize = sizeof(ReductionObject);
+  ReductionType.tp_flags = Py_TPFLAGS_DEFAULT;
+  ReductionType.tp_doc = "Reduction(nv, n): the constrained actuated dynamics (control_core.constraints)";
+  ReductionType.tp_new = PyType_GenericNew;
+  ReductionType.tp_init = reinterpret_cast<initproc>(reduction_init);
+  ReductionType.tp_dealloc = reinterpret_cast<destructor>(reduction_dealloc);
+  ReductionType.tp_methods = reduction_methods;
+  ReductionType.tp_getset = reduction_getset;
+  ReductionType.tp_as_buffer = &reduction_buffer;
+  if (PyType_Ready(&ReductionType) < 0) return nullptr;
+  PyObject* m = PyModule_Create(&module_def);
+  if (m == nullptr) return nullptr;
+  Py_INCREF(&ReductionType);
+  if (PyModule_AddObject(m, "Reduction", reinterpret_cast<PyObject*>(&ReductionType)) < 0) {
+    Py_DECREF(&ReductionType);
+    Py_DECREF(m);
+    return nullptr;
+  }
+  return m;
+}

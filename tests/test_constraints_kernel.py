@@ -1,0 +1,61 @@
+"""The compiled reduction (control_core/_constraints.cpp): what the controller's tests do not reach.
+
+test_controller_exact checks the reduced dynamics against the paper's projections through
+ConstrainedDynamics; these pin the kernel's guard (a reduced mass that is not positive
+definite gives NaN, never a wrong inverse), its read-only outputs and bad arguments refused by name.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control_core._constraints import Reduction
+
+NV, N = 5, 3
+
+
+def views(reduction):
+    block = np.frombuffer(reduction, dtype=float)
+    return {
+        name: block[offset : offset + rows * cols].reshape(rows, cols)
+        for name, (offset, rows, cols) in reduction.layout.items()
+    }
+
+
+def test_the_inverse_is_the_free_blocks_and_braked_rows_are_zero():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(NV, NV))
+    mass, unbar, bias = a @ a.T + NV * np.eye(NV), rng.normal(size=(NV, N)), rng.normal(size=NV)
+    r = Reduction(NV, N)
+    out = views(r)
+    r.update(mass, bias, unbar, np.array([0.0, 1.0, 1.0]))
+    reduced = unbar.T @ mass @ unbar
+    assert np.allclose(out["reduced_mass"], reduced, atol=1e-12)
+    assert np.allclose(out["phi"][1:, 1:], np.linalg.inv(reduced[1:, 1:]), atol=1e-12)
+    assert not out["phi"][0].any() and not out["phi"][:, 0].any()
+    assert np.allclose(out["bias_acceleration"][:, 0], out["phi"] @ unbar.T @ bias, atol=1e-12)
+    with pytest.raises(ValueError, match="read-only"):
+        out["phi"][1, 1] = 0.0
+
+
+def test_a_mass_that_is_not_positive_definite_gives_nan():
+    r = Reduction(NV, N)
+    r.update(-np.eye(NV), np.zeros(NV), np.ones((NV, N)), np.ones(N))
+    assert np.isnan(views(r)["phi"]).all()
+    nan_mass = np.eye(NV)
+    nan_mass[0, 0] = np.nan
+    r.update(nan_mass, np.zeros(NV), np.eye(NV, N), np.ones(N))
+    assert np.isnan(views(r)["phi"]).all()
+
+
+def test_bad_arguments_are_refused_by_name():
+    with pytest.raises(ValueError, match="nv 3, n 4"):
+        Reduction(3, 4)
+    r = Reduction(NV, N)
+    with pytest.raises(TypeError, match=r"unbar: a float64 array of shape \(5, 3\)"):
+        r.update(np.eye(NV), np.zeros(NV), np.zeros((NV, N + 1)), np.ones(N))
+    with pytest.raises(TypeError, match="force"):
+        r.set_external(np.zeros(NV + 1))
+    with pytest.raises(TypeError, match="normal_act"):
+        r.normal_force_terms(np.zeros((3, NV)), np.zeros((2, N)))
