@@ -24,7 +24,9 @@ inline std::string number(double x) {
   return text;
 }
 
-// A float64 C-contiguous buffer of the expected shape (rows, cols), or a TypeError naming `what`.
+// A float64 array of the expected shape (rows, cols; rows < 0: any), or a TypeError naming `what`.
+// Inputs may be strided (a column of a matrix): they are copied to contiguous memory then, which the
+// 1 kHz path avoids by passing contiguous arrays. Outputs (writable) must be C-contiguous.
 class Buffer {
  public:
   Buffer() { view_.obj = nullptr; }
@@ -35,10 +37,9 @@ class Buffer {
   Buffer& operator=(const Buffer&) = delete;
 
   bool get(PyObject* obj, const char* what, Py_ssize_t rows, Py_ssize_t cols, bool writable) {
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    int flags = PyBUF_STRIDES | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
     if (PyObject_GetBuffer(obj, &view_, flags) != 0) {
-      PyErr_Format(PyExc_TypeError, "%s: a C-contiguous%s float64 array is required", what,
-                   writable ? " writable" : "");
+      PyErr_Format(PyExc_TypeError, "%s: a%s float64 array is required", what, writable ? " writable" : "");
       return false;
     }
     bool is_double = view_.itemsize == 8 && view_.format != nullptr &&
@@ -53,14 +54,26 @@ class Buffer {
       return false;
     }
     rows_ = r;
+    data_ = static_cast<double*>(view_.buf);
+    if (!PyBuffer_IsContiguous(&view_, 'C')) {
+      if (writable) {
+        PyErr_Format(PyExc_TypeError, "%s: a C-contiguous writable float64 array is required", what);
+        return false;
+      }
+      copy_.resize(static_cast<size_t>(r * c));
+      if (PyBuffer_ToContiguous(copy_.data(), &view_, view_.len, 'C') != 0) return false;
+      data_ = copy_.data();
+    }
     return true;
   }
-  double* data() const { return static_cast<double*>(view_.buf); }
+  double* data() const { return data_; }
   Py_ssize_t rows() const { return rows_; }
 
  private:
   Py_buffer view_;
   Py_ssize_t rows_ = 0;
+  double* data_ = nullptr;
+  std::vector<double> copy_;
 };
 
 // Named outputs in one block of doubles, which Python reads through numpy views (np.frombuffer on the

@@ -10,6 +10,7 @@
 //   r.update(mass (nv, nv), bias (nv,), unbar (nv, n), free (n,)): M_r, phi*, G^T (b + g), w
 //   r.set_external(force (nv,)): a known external generalized force this tick
 //   r.normal_force_terms(normal_rows (3, nv), normal_act (3, n)): wheel normal forces base - k tau
+//   residual_force(...): the operator's force from the reduced dynamics' residual (control_core.hand_force)
 //
 // free: 1.0 where the actuated coordinate moves, 0.0 where it is braked (its row and column of phi*
 // are zero). A reduced mass that is not positive definite (or not finite) gives NaN in phi*, which the
@@ -177,6 +178,47 @@ PyObject* reduction_normal_force_terms(ReductionObject* self, PyObject* args) {
   Py_RETURN_NONE;
 }
 
+// F (3,) from r = M_r (qdot - qdot_before) / dt + G^T (b + g) - tau through the dynamically consistent
+// inverse of a point's J* (3, n): F = (J* phi* J*^T)^-1 J* phi* r (control_core.hand_force). False, with
+// out left as it was, when the point's metric is singular or anything is not finite.
+PyObject* residual_force(PyObject*, PyObject* args) {
+  PyObject *m_obj, *b_obj, *j_obj, *p_obj, *q_obj, *qb_obj, *t_obj, *o_obj;
+  double dt;
+  if (!PyArg_ParseTuple(args, "OOOOOOdOO", &m_obj, &b_obj, &j_obj, &p_obj, &q_obj, &qb_obj, &dt, &t_obj, &o_obj)) {
+    return nullptr;
+  }
+  Buffer mass, bias, jac, phi, qdot, before, tau, out;
+  if (!bias.get(b_obj, "bias", -1, 1, false)) return nullptr;
+  const Py_ssize_t n = bias.rows();
+  if (n < 1 || n > kMaxN) {
+    PyErr_Format(PyExc_ValueError, "bias: %zd entries, must be in [1, %d]", n, kMaxN);
+    return nullptr;
+  }
+  if (!mass.get(m_obj, "mass", n, n, false) || !jac.get(j_obj, "jacobian", 3, n, false) ||
+      !phi.get(p_obj, "phi", n, n, false) || !qdot.get(q_obj, "qdot", n, 1, false) ||
+      !before.get(qb_obj, "qdot_before", n, 1, false) || !tau.get(t_obj, "tau", n, 1, false) ||
+      !out.get(o_obj, "out", 3, 1, true)) {
+    return nullptr;
+  }
+  if (!(dt > 0.0)) {
+    PyErr_Format(PyExc_ValueError, "dt %s: must be > 0 s", control_core::number(dt).c_str());
+    return nullptr;
+  }
+  using Vec = Eigen::Map<const Eigen::VectorXd>;
+  Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxN, 1> residual(n);
+  residual.noalias() = RowMap(mass.data(), n, n) * ((Vec(qdot.data(), n) - Vec(before.data(), n)) / dt);
+  residual += Vec(bias.data(), n) - Vec(tau.data(), n);
+  const RowMap j(jac.data(), 3, n);
+  Eigen::Matrix<double, 3, Eigen::Dynamic, Eigen::RowMajor, 3, kMaxN> j_phi(3, n);
+  j_phi.noalias() = j * RowMap(phi.data(), n, n);
+  const Eigen::Matrix3d metric = j_phi * j.transpose();
+  const Eigen::LLT<Eigen::Matrix3d> llt(metric);
+  const Eigen::Vector3d force = llt.solve(j_phi * residual);
+  if (llt.info() != Eigen::Success || !force.allFinite()) Py_RETURN_FALSE;
+  Eigen::Map<Eigen::Vector3d>(out.data()) = force;
+  Py_RETURN_TRUE;
+}
+
 PyObject* reduction_layout(ReductionObject* self, void*) {
   Impl* w = checked(self);
   return w == nullptr ? nullptr : w->block.layout();
@@ -209,8 +251,13 @@ PyGetSetDef reduction_getset[] = {
 
 PyTypeObject ReductionType = {PyVarObject_HEAD_INIT(nullptr, 0)};
 
+PyMethodDef module_methods[] = {
+    {"residual_force", residual_force, METH_VARARGS,
+     "residual_force(mass, bias, jacobian (3, n), phi, qdot, qdot_before, dt, tau, out (3,)) -> bool"},
+    {nullptr, nullptr, 0, nullptr}};
+
 PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_constraints",
-                          "The constrained actuated dynamics of one tick, compiled.", -1, nullptr};
+                          "The constrained actuated dynamics of one tick, compiled.", -1, module_methods};
 
 }  // namespace
 

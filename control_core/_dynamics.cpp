@@ -15,7 +15,8 @@
 //   ws = Workspace(joints (nj, 30), frames (nf, 13), gravity (3,), armature (nv,))
 //   ws.layout: {name: (offset, rows, cols)} into the block of doubles
 //   ws.update(q (nq,), v (nv,)); ws.update_positions(q)
-//   ws.task(kind, out (dim, nv + 2)): [x | J | Jdot v] of a task (TASK_* below)
+//   ws.task(kind, out (dim (nv + 2),)): a task's J (dim, nv, row-major), then x (dim,), then Jdot v (dim,)
+//     (TASK_* below; three C-contiguous parts, so that the level loop reads J as it is)
 //
 // joints: one row per joint after the universe, in Pinocchio's order: kind (FREE_FLYER, RX, RY, RZ or
 // REVOLUTE with the axis), parent, placement R (9, row-major) and t (3), axis (3), mass, lever (3),
@@ -167,8 +168,11 @@ void write_positions(Impl& w) {
   std::copy_n(w.at(w.position[kBaseFrame]), 3, w.at(w.base) + 9);
 }
 
-// The base's motion (Pinocchio's free-flyer velocity is the twist in base axes) and the heading terms:
-// control_core.dynamics.RobotDynamics.heading states the algebra.
+// The base's motion (Pinocchio's free-flyer velocity is the twist in base axes; with no parent joint its
+// spatial acceleration at zero qddot is zero, so its drift is the classical term w x v alone) and the
+// heading psi = atan2(R10, R00) with its rate terms: with the base x-axis r0 = (a, b, c) and
+// r0_dot = w x r0, psi_dot = g . w, g = (-c a, -c b, rho^2) / rho^2, rho^2 = a^2 + b^2; the drift is
+// psi_ddot = g_dot . w at zero joint acceleration, and J_psi = g^T R on the free flyer's angular columns.
 void write_base_motion(Impl& w) {
   const double* r = w.at(w.base);
   double* out = w.at(w.base);
@@ -229,9 +233,9 @@ void update_all(Impl& w) {
   write_base_motion(w);
 }
 
-// The tasks' kinematics (control_core.tasks states each one's algebra). out: (dim, nv + 2) row-major.
-void com_task(Impl& w, double* out) {
-  const int nv = w.model.nv, stride = nv + 2;
+// The tasks' kinematics (control_core.tasks states each one's algebra): J (dim, nv) row-major, x, drift.
+void com_task(Impl& w, double* jac, double* x, double* drift) {
+  const int nv = w.model.nv;
   const double* b = w.at(w.base);
   const double *r = b, *p = b + 9, *bv = b + 12, *om = b + 15, *bd = b + 18;
   const double wx = om[0], wy = om[1], wz = om[2];
@@ -253,27 +257,27 @@ void com_task(Impl& w, double* out) {
   const double s3 = rz * r10 - ry * r20, s4 = rz * r11 - ry * r21, s5 = rz * r12 - ry * r22;
   const double t3 = rx * r20 - rz * r00, t4 = rx * r21 - rz * r01, t5 = rx * r22 - rz * r02;
   const double* jc = w.at(w.com_jacobian);
-  double *row0 = out, *row1 = out + stride;
-  row0[0] = x0;
-  row1[0] = x1;
+  double *row0 = jac, *row1 = jac + nv;
+  x[0] = x0;
+  x[1] = x1;
   for (int j = 0; j < nv; ++j) {
-    row0[1 + j] = h0 * jc[j] + h1 * jc[nv + j];
-    row1[1 + j] = -h1 * jc[j] + h0 * jc[nv + j];
+    row0[j] = h0 * jc[j] + h1 * jc[nv + j];
+    row1[j] = -h1 * jc[j] + h0 * jc[nv + j];
   }
   const double sub0[6] = {h0 * r00 + h1 * r10,      h0 * r01 + h1 * r11,      h0 * r02 + h1 * r12,
                           h0 * s3 + h1 * t3 - x1 * g3, h0 * s4 + h1 * t4 - x1 * g4, h0 * s5 + h1 * t5 - x1 * g5};
   const double sub1[6] = {h0 * r10 - h1 * r00,      h0 * r11 - h1 * r01,      h0 * r12 - h1 * r02,
                           h0 * t3 - h1 * s3 + x0 * g3, h0 * t4 - h1 * s4 + x0 * g4, h0 * t5 - h1 * s5 + x0 * g5};
   for (int j = 0; j < 6; ++j) {
-    row0[1 + j] -= sub0[j];
-    row1[1 + j] -= sub1[j];
+    row0[j] -= sub0[j];
+    row1[j] -= sub1[j];
   }
-  row0[nv + 1] = a0 + 2 * psi_dot * y1 + psi_ddot * x1 - psi_dot * psi_dot * x0;
-  row1[nv + 1] = a1 - 2 * psi_dot * y0 - psi_ddot * x0 - psi_dot * psi_dot * x1;
+  drift[0] = a0 + 2 * psi_dot * y1 + psi_ddot * x1 - psi_dot * psi_dot * x0;
+  drift[1] = a1 - 2 * psi_dot * y0 - psi_ddot * x0 - psi_dot * psi_dot * x1;
 }
 
-void hand_guide_task(Impl& w, double* out) {
-  const int nv = w.model.nv, stride = nv + 2;
+void hand_guide_task(Impl& w, double* jac, double* x, double* drift) {
+  const int nv = w.model.nv;
   const double* b = w.at(w.base);
   const double *r = b, *p = b + 9, *bv = b + 12, *om = b + 15, *bd = b + 18;
   const double wx = om[0], wy = om[1], wz = om[2];
@@ -289,50 +293,45 @@ void hand_guide_task(Impl& w, double* out) {
   const double fz = ha[2] - bd[2] - (wx * ey - wy * ex);
   const double* jh = w.at(w.jacobian[kHandFrame]);
   for (int i = 0; i < 3; ++i) {  // row i of R^T: column i of R
-    double* row = out + i * stride;
+    double* row = jac + i * nv;
     const double c0 = r[i], c1 = r[3 + i], c2 = r[6 + i];
-    row[0] = c0 * rx + c1 * ry + c2 * rz;
+    x[i] = c0 * rx + c1 * ry + c2 * rz;
     // x depends on the joints only, so the free-flyer columns vanish; the joint columns of J_base are
     // zero, which leaves R^T J_hand there.
-    for (int j = 0; j < 6; ++j) row[1 + j] = 0.0;
-    for (int j = 6; j < nv; ++j) row[1 + j] = c0 * jh[j] + c1 * jh[nv + j] + c2 * jh[2 * nv + j];
-    row[nv + 1] = c0 * fx + c1 * fy + c2 * fz;
+    for (int j = 0; j < 6; ++j) row[j] = 0.0;
+    for (int j = 6; j < nv; ++j) row[j] = c0 * jh[j] + c1 * jh[nv + j] + c2 * jh[2 * nv + j];
+    drift[i] = c0 * fx + c1 * fy + c2 * fz;
   }
 }
 
-void hand_world_task(Impl& w, double* out) {
-  const int nv = w.model.nv, stride = nv + 2;
-  const double *hp = w.at(w.position[kHandFrame]), *ha = w.at(w.drift[kHandFrame]),
-               *jh = w.at(w.jacobian[kHandFrame]);
-  for (int i = 0; i < 3; ++i) {
-    double* row = out + i * stride;
-    row[0] = hp[i];
-    std::copy_n(jh + i * nv, nv, row + 1);
-    row[nv + 1] = ha[i];
-  }
+void hand_world_task(Impl& w, double* jac, double* x, double* drift) {
+  const int nv = w.model.nv;
+  std::copy_n(w.at(w.jacobian[kHandFrame]), 3 * nv, jac);  // the linear rows
+  std::copy_n(w.at(w.position[kHandFrame]), 3, x);
+  std::copy_n(w.at(w.drift[kHandFrame]), 3, drift);
 }
 
 // The heading row: psi, J_psi (on the free flyer's angular columns) and psi_ddot.
-void heading_row(Impl& w, double* row) {
+void heading_task(Impl& w, double* jac, double* x, double* drift) {
   const int nv = w.model.nv;
   const double* h = w.at(w.heading);
-  row[0] = std::atan2(h[1], h[0]);
-  std::fill_n(row + 1, nv, 0.0);
-  std::copy_n(h + 4, 3, row + 4);  // columns 3..5 of J
-  row[nv + 1] = h[3];
+  x[0] = std::atan2(h[1], h[0]);
+  std::fill_n(jac, nv, 0.0);
+  std::copy_n(h + 4, 3, jac + 3);  // columns 3..5 of J
+  drift[0] = h[3];
 }
 
-void base_task(Impl& w, double* out) {
-  const int nv = w.model.nv, stride = nv + 2;
+void base_task(Impl& w, double* jac, double* x, double* drift) {
+  const int nv = w.model.nv;
   const double* b = w.at(w.base);
   for (int i = 0; i < 2; ++i) {  // the origin's world x, y velocity is R v_local
-    double* row = out + i * stride;
-    row[0] = b[9 + i];
-    std::fill_n(row + 1, nv, 0.0);
-    std::copy_n(b + 3 * i, 3, row + 1);
-    row[nv + 1] = b[18 + i];
+    double* row = jac + i * nv;
+    x[i] = b[9 + i];
+    std::fill_n(row, nv, 0.0);
+    std::copy_n(b + 3 * i, 3, row);
+    drift[i] = b[18 + i];
   }
-  heading_row(w, out + 2 * stride);
+  heading_task(w, jac + 2 * nv, x + 2, drift + 2);
 }
 
 constexpr int kTaskDims[] = {2, 3, 3, 3, 1};
@@ -420,13 +419,15 @@ PyObject* workspace_task(WorkspaceObject* self, PyObject* args) {
     return nullptr;
   }
   Buffer out;
-  if (!out.get(out_obj, "out", kTaskDims[kind], w->model.nv + 2, true)) return nullptr;
+  const int dim = kTaskDims[kind], nv = w->model.nv;
+  if (!out.get(out_obj, "out", dim * (nv + 2), 1, true)) return nullptr;
+  double *jac = out.data(), *x = jac + dim * nv, *drift = x + dim;
   switch (kind) {
-    case kCom: com_task(*w, out.data()); break;
-    case kHandGuide: hand_guide_task(*w, out.data()); break;
-    case kHandWorld: hand_world_task(*w, out.data()); break;
-    case kBase: base_task(*w, out.data()); break;
-    default: heading_row(*w, out.data()); break;
+    case kCom: com_task(*w, jac, x, drift); break;
+    case kHandGuide: hand_guide_task(*w, jac, x, drift); break;
+    case kHandWorld: hand_world_task(*w, jac, x, drift); break;
+    case kBase: base_task(*w, jac, x, drift); break;
+    default: heading_task(*w, jac, x, drift); break;
   }
   Py_RETURN_NONE;
 }
@@ -454,7 +455,7 @@ PyMethodDef workspace_methods[] = {
     {"update_positions", reinterpret_cast<PyCFunction>(workspace_update_positions), METH_VARARGS,
      "update_positions(q (nq,)): placements, the COM and the base's rotation and position alone"},
     {"task", reinterpret_cast<PyCFunction>(workspace_task), METH_VARARGS,
-     "task(kind, out (dim, nv + 2)): a task's [x | J | Jdot v] (kinds: TASK_COM, ...)"},
+     "task(kind, out (dim (nv + 2),)): a task's J (dim, nv), x (dim,) and Jdot v (dim,) (kinds: TASK_COM, ...)"},
     {nullptr, nullptr, 0, nullptr}};
 
 PyGetSetDef workspace_getset[] = {

@@ -12,7 +12,10 @@
 // has one implementation.
 //
 //   h = Hierarchy(n_act, rank_rtol)
-//   h.start(j_star (rows, n), phi (n, n), biases (rows, 3))
+//   h.start(jacobians, drifts, unbar (nv, n), v (nv,), phi (n, n), bias_columns (n, 3), xdot_out (rows,))
+//     jacobians: per level J_k (dim_k, nv), drifts: per level Jdot_k v (dim_k,); the levels' rows are
+//     stacked (rows in all), J* = J G, their rates J v written to xdot_out, and the three torque
+//     columns' biases J* c - Jdot v formed (c: control_core.constraints' bias_columns)
 //   per level:  rank = h.project(dim, threshold, projector_out or None)
 //               h.apply(a_ref (dim,), yields, last)
 //   h.columns(out (n, 3))
@@ -26,12 +29,14 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <string>
 #include <string_view>
 
 namespace {
 
 constexpr int kMaxActuated = 12;
 constexpr int kMaxRows = 32;
+constexpr int kMaxVelocities = 32;  // nv
 
 template <int MaxRows, int MaxCols>
 using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor, MaxRows, MaxCols>;
@@ -88,22 +93,71 @@ int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
   return 0;
 }
 
+// Stacks the levels' rows: J* = J G, their rates J v and the three columns' biases J* c - Jdot v.
 PyObject* hierarchy_start(HierarchyObject* self, PyObject* args) {
-  PyObject *j_obj, *phi_obj, *b_obj;
-  if (!PyArg_ParseTuple(args, "OOO", &j_obj, &phi_obj, &b_obj)) return nullptr;
-  const int n = self->n;
-  Buffer jb, pb, bb;
-  if (!jb.get(j_obj, "j_star", -1, n, false)) return nullptr;
-  const Py_ssize_t rows = jb.rows();
-  if (rows < 1 || rows > kMaxRows) {
-    PyErr_Format(PyExc_ValueError, "j_star: %zd rows, must be in [1, %d]", rows, kMaxRows);
+  PyObject *jacs_obj, *drifts_obj, *g_obj, *v_obj, *phi_obj, *c_obj, *xdot_obj;
+  if (!PyArg_ParseTuple(args, "OOOOOOO", &jacs_obj, &drifts_obj, &g_obj, &v_obj, &phi_obj, &c_obj, &xdot_obj)) {
     return nullptr;
   }
-  if (!pb.get(phi_obj, "phi", n, n, false) || !bb.get(b_obj, "biases", rows, 3, false)) return nullptr;
+  const int n = self->n;
+  Buffer gb, vb, pb, cb, xb;
+  if (!gb.get(g_obj, "unbar", -1, n, false)) return nullptr;
+  const Py_ssize_t nv = gb.rows();
+  if (nv < n || nv > kMaxVelocities) {
+    PyErr_Format(PyExc_ValueError, "unbar: %zd rows, must be in [%d, %d]", nv, n, kMaxVelocities);
+    return nullptr;
+  }
+  if (!vb.get(v_obj, "v", nv, 1, false) || !pb.get(phi_obj, "phi", n, n, false) ||
+      !cb.get(c_obj, "bias_columns", n, 3, false)) {
+    return nullptr;
+  }
+  PyObject* jacs = PySequence_Fast(jacs_obj, "jacobians: a sequence of (dim, nv) arrays is required");
+  if (jacs == nullptr) return nullptr;
+  PyObject* drifts = PySequence_Fast(drifts_obj, "drifts: a sequence of (dim,) arrays is required");
+  if (drifts == nullptr) {
+    Py_DECREF(jacs);
+    return nullptr;
+  }
+  const Py_ssize_t levels = PySequence_Fast_GET_SIZE(jacs);
+  bool ok = levels == PySequence_Fast_GET_SIZE(drifts);
+  if (!ok) {
+    PyErr_Format(PyExc_ValueError, "%zd jacobians and %zd drifts: one of each per level", levels,
+                 PySequence_Fast_GET_SIZE(drifts));
+  }
+  Mat<kMaxRows, kMaxVelocities> stacked(kMaxRows, nv);
+  Eigen::Matrix<double, kMaxRows, 1> drift;
+  Py_ssize_t rows = 0;
+  for (Py_ssize_t k = 0; ok && k < levels; ++k) {
+    Buffer jb, db;
+    const std::string jname = "jacobians[" + std::to_string(k) + "]", dname = "drifts[" + std::to_string(k) + "]";
+    ok = jb.get(PySequence_Fast_GET_ITEM(jacs, k), jname.c_str(), -1, nv, false);
+    if (ok && (jb.rows() < 1 || rows + jb.rows() > kMaxRows)) {
+      PyErr_Format(PyExc_ValueError, "%s: %zd rows after %zd: at most %d rows in all", jname.c_str(), jb.rows(), rows,
+                   kMaxRows);
+      ok = false;
+    }
+    ok = ok && db.get(PySequence_Fast_GET_ITEM(drifts, k), dname.c_str(), jb.rows(), 1, false);
+    if (ok) {
+      stacked.middleRows(rows, jb.rows()) = RowMap(jb.data(), jb.rows(), nv);
+      drift.segment(rows, jb.rows()) = Eigen::Map<const Eigen::VectorXd>(db.data(), jb.rows());
+      rows += jb.rows();
+    }
+  }
+  Py_DECREF(jacs);
+  Py_DECREF(drifts);
+  if (!ok) return nullptr;
+  if (rows < 1) {
+    PyErr_SetString(PyExc_ValueError, "jacobians: at least one level");
+    return nullptr;
+  }
+  if (!xb.get(xdot_obj, "xdot_out", rows, 1, true)) return nullptr;
+  const Eigen::Map<const Eigen::VectorXd> v(vb.data(), nv);
+  Eigen::Map<Eigen::VectorXd>(xb.data(), rows).noalias() = stacked.topRows(rows) * v;
   self->rows = static_cast<int>(rows);
-  self->j = RowMap(jb.data(), rows, n);
+  self->j.noalias() = stacked.topRows(rows) * RowMap(gb.data(), nv, n);
   self->phi = RowMap(pb.data(), n, n);
-  self->biases = RowMap(bb.data(), rows, 3);
+  self->biases.noalias() = self->j * RowMap(cb.data(), n, 3);
+  self->biases.colwise() -= drift.head(rows);
   self->j_phi.noalias() = self->j * self->phi;
   // trace(J*_k phi* J*_k^T) per row: the size of each level before projection (tells round-off from room).
   self->sizes.head(rows) = self->j_phi.cwiseProduct(self->j).rowwise().sum();
@@ -230,7 +284,8 @@ PyObject* hierarchy_columns(HierarchyObject* self, PyObject* args) {
 
 PyMethodDef hierarchy_methods[] = {
     {"start", reinterpret_cast<PyCFunction>(hierarchy_start), METH_VARARGS,
-     "start(j_star (rows, n), phi (n, n), biases (rows, 3)): a new tick's stacked levels"},
+     "start(jacobians, drifts, unbar (nv, n), v (nv,), phi (n, n), bias_columns (n, 3), xdot_out (rows,)): "
+     "a new tick's stacked levels"},
     {"project", reinterpret_cast<PyCFunction>(hierarchy_project), METH_VARARGS,
      "project(dim, threshold, projector_out (dim, dim) or None) -> rank of the next level"},
     {"apply", reinterpret_cast<PyCFunction>(hierarchy_apply), METH_VARARGS,

@@ -36,6 +36,14 @@ class BusFeedback:
     imu_gyro: np.ndarray
     imu_accel: np.ndarray
 
+    def __post_init__(self) -> None:
+        # The control core's compiled kernels read float64 arrays: a backend's lists or float32
+        # arrays are converted once here rather than refused inside the tick.
+        for name in ("position", "velocity", "torque", "imu_quat", "imu_gyro", "imu_accel"):
+            value = getattr(self, name)
+            if not (isinstance(value, np.ndarray) and value.dtype == np.float64):
+                object.__setattr__(self, name, np.asarray(value, dtype=float))
+
 
 @dataclass(frozen=True)
 class DriveCommand:

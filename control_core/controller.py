@@ -126,14 +126,19 @@ class WholeBodyController:
         phi = cons.phi
         tasks = self.tasks
         states: list[TaskState] = [task.evaluate(dyn) for task in tasks]
-        # Every level's rows at once: a numpy call costs the same for 2 rows as for 17.
-        jac = np.concatenate([state.jacobian for state in states])  # (rows, nv)
-        j_star = jac @ cons.unbar_c  # J* (rows, 12)
-        xdot_all = jac @ dyn.v
-        # The columns' biases: c_k with the external force, twice, and without it (rows, 3).
-        biases = j_star @ cons.bias_columns - np.concatenate([state.drift for state in states])[:, None]
+        # The kernel stacks every level's rows: J* = J G (rows, 12), the rates J v, and the columns'
+        # biases, c_k with the external force twice and without it (rows, 3).
+        xdot_all = np.empty(sum(task.dim for task in tasks))
         hierarchy = self._hierarchy
-        hierarchy.start(j_star, phi, biases)
+        hierarchy.start(
+            [state.jacobian for state in states],
+            [state.drift for state in states],
+            cons.unbar_c,
+            dyn.v,
+            phi,
+            cons.bias_columns,
+            xdot_all,
+        )
         reports = []
         row, last = 0, len(tasks) - 1
         for k, (task, state) in enumerate(zip(tasks, states, strict=True)):
@@ -169,16 +174,16 @@ class WholeBodyController:
     def _support_scale(self, cols: np.ndarray) -> float:
         """cols (12, 2+): the full torque, then the hold torque."""
         base, k_act = self.cons.normal_force_terms()
-        forces = base[:, None] - k_act @ cols[:, :2]  # (3, 2): full, hold
+        forces = (base[:, None] - k_act @ cols[:, :2]).tolist()  # (3, 2): full, hold
         scale, least = 1.0, math.inf
         f_min = self.min_normal_force
-        for ff, fh in forces.tolist():
+        for ff, fh in forces:
             if ff < f_min and fh > ff:
                 scale = min(scale, max(0.0, (fh - f_min) / (fh - ff)))
-        for ff, fh in forces.tolist():
+        for ff, fh in forces:
             least = min(least, fh + scale * (ff - fh))
         # Python's min passes NaN over; a non-finite prediction is no load at all (the tilt term fades out).
-        self.least_wheel_load = least if math.isfinite(forces.sum()) else -math.inf
+        self.least_wheel_load = least if math.isfinite(sum(forces[0] + forces[1] + forces[2])) else -math.inf
         return scale
 
     def _self_motion_reference(

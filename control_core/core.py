@@ -451,7 +451,7 @@ class ControlCore:
             self._traction_s = np.maximum(self._traction_s - self.dt, 0.0)
 
     def _update_parking(self, intent: Intent, active: bool) -> None:
-        vx, vy, _ = self.dyn.base.velocity
+        vx, vy, _ = self.dyn.base_velocity().tolist()
         speed = math.hypot(vx, vy)
         self._still_s = self._still_s + self.dt if speed < PARK_SPEED else 0.0
         # The hand error of the previous tick: evaluating the task again here would

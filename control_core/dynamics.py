@@ -14,7 +14,6 @@ support centre and the IMU are tracked frames.
 """
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -22,37 +21,6 @@ import pinocchio as pin
 from control_core import _dynamics
 from control_core.errors import ControlError
 from models.controller_model import ControllerModel
-
-
-class Heading(NamedTuple):
-    """The base's heading on the floor: h (2 floats) unit, psi_dot (rad/s), drift psi_ddot (rad/s^2), and
-    J_psi's free-flyer angular columns 3..5 (3 floats; the only nonzero ones of J_psi (nv,))."""
-
-    h: tuple[float, float]
-    rate: float
-    drift: float
-    angular_columns: tuple[float, float, float]
-
-
-Vec3 = tuple[float, float, float]
-
-
-class BaseMotion(NamedTuple):
-    """The base at one tick, world axes, in floats.
-
-    rotation: the rows of R (3 x 3); position p (m); velocity v (m/s) of its origin and
-    angular velocity w (rad/s); drift: its origin's classical acceleration at zero joint
-    acceleration, w x v (m/s^2). (Pinocchio's free-flyer velocity is the twist in base axes,
-    and with no parent joint its spatial acceleration at zero qddot is zero, so the angular
-    drift is zero and the linear one is the classical term alone.)
-    """
-
-    rotation: list[list[float]]
-    position: list[float]
-    velocity: Vec3
-    angular: Vec3
-    drift: Vec3
-
 
 _KINDS = {
     "JointModelFreeFlyer": _dynamics.FREE_FLYER,
@@ -113,7 +81,7 @@ class RobotDynamics:
         self.mass, self.bias = views["mass"], views["bias"]
         self._com, self._com_velocity, self._com_drift = views["com"], views["com_velocity"], views["com_drift"]
         self._com_jacobian = views["com_jacobian"]
-        self._base, self._heading = views["base"], views["heading"]
+        self._base_velocity = views["base"][12:15]  # the block's base row: R, p, v, w, w x v (3 each)
         # Per tracked frame: position (3,), rotation (3, 3), jacobian (6, nv), velocity and drift as
         # (linear (3,), angular (3,)).
         self._frames = {
@@ -147,18 +115,10 @@ class RobotDynamics:
         self._ws.update_positions(q)
         self._motion_valid = False
 
-    @property
-    def base(self) -> BaseMotion | None:
-        """The base's motion this tick in floats; None after update_positions()."""
-        if not self._motion_valid:
-            return None
-        b = self._base.tolist()
-        return BaseMotion([b[0:3], b[3:6], b[6:9]], b[9:12], tuple(b[12:15]), tuple(b[15:18]), tuple(b[18:21]))
-
-    def motion(self) -> BaseMotion:
-        """The base's motion this tick (not valid after update_positions: ControlError)."""
+    def base_velocity(self) -> np.ndarray:
+        """The base origin's velocity (3,) m/s, world axes (not valid after update_positions: ControlError)."""
         self._check_motion()
-        return self.base
+        return self._base_velocity
 
     def _check_motion(self) -> None:
         if not self._motion_valid:
@@ -167,9 +127,10 @@ class RobotDynamics:
     def task_state(self, kind: int, dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A compiled task's x (dim,), J (dim, nv) and drift (dim,), new arrays (kind: _dynamics.TASK_*)."""
         self._check_motion()
-        out = np.empty((dim, self.nv + 2))
+        nv = self.nv
+        out = np.empty(dim * (nv + 2))  # J, x, drift: each C-contiguous, as the level loop reads them
         self._ws.task(kind, out)
-        return out[:, 0], out[:, 1:-1], out[:, -1]
+        return out[dim * nv : dim * (nv + 1)], out[: dim * nv].reshape(dim, nv), out[dim * (nv + 1) :]
 
     def base_rotation(self) -> np.ndarray:
         """World rotation (3, 3) of the base."""
@@ -222,15 +183,3 @@ class RobotDynamics:
 
     def com_drift(self) -> np.ndarray:
         return self._com_drift
-
-    def heading(self) -> Heading:
-        """The base heading psi = atan2(R10, R00) and its rate terms.
-
-        With the base x-axis r0 = (a, b, c) and r0_dot = w x r0: psi_dot = g . w,
-        g = (-c a, -c b, rho^2) / rho^2, rho^2 = a^2 + b^2; the drift is
-        psi_ddot = g_dot . w at zero joint acceleration (the base's angular drift is zero),
-        and J_psi = g^T J_w is g^T R on the free flyer's angular columns.
-        """
-        self._check_motion()
-        h0, h1, rate, drift, g3, g4, g5 = self._heading.tolist()
-        return Heading((h0, h1), rate, drift, (g3, g4, g5))

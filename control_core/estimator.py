@@ -90,7 +90,7 @@ class StateEstimator:
         v[5] = yaw_rate
         self.dyn.update(q, v)
         self.cons.update()
-        self._contact_point = self._contact_point + self.dt * np.array(self.dyn.base.velocity)
+        self._contact_point = self._contact_point + self.dt * self.dyn.base_velocity()
         return EstimatedState(q=q.copy(), v=v)
 
     @property

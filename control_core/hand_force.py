@@ -26,9 +26,9 @@ import math
 
 import numpy as np
 
+from control_core._constraints import residual_force
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
-from control_core.linalg import all_finite, spd_solve
 
 
 class HandForceObserver:
@@ -44,6 +44,7 @@ class HandForceObserver:
         self.max_force = max_force
         self._weight = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
         self.force = np.zeros(3)
+        self._raw = np.zeros(3)  # the unfiltered estimate of the last period
         self._previous: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
@@ -56,10 +57,9 @@ class HandForceObserver:
         cons = self.cons
         if self._previous is not None:
             mass, bias, hand, qdot_before = self._previous
-            residual = mass @ ((qdot_act - qdot_before) / self.dt) + bias - tau_applied
-            hand_phi = hand @ cons.phi
-            raw = spd_solve(hand_phi @ hand.T, hand_phi @ residual)
-            if all_finite(raw):  # a singular hand metric gives NaN: keep the last estimate
+            raw = self._raw
+            # False for a singular hand metric or anything not finite: the last estimate is kept.
+            if residual_force(mass, bias, hand, cons.phi, qdot_act, qdot_before, self.dt, tau_applied, raw):
                 force = self.force + self._weight * (raw - self.force)
                 self.force = np.minimum(np.maximum(force, -self.max_force), self.max_force)
         dyn = cons.dyn

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_core._constraints import Reduction
+from control_core._constraints import Reduction, residual_force
 
 NV, N = 5, 3
 
@@ -47,6 +47,25 @@ def test_a_mass_that_is_not_positive_definite_gives_nan():
     nan_mass[0, 0] = np.nan
     r.update(nan_mass, np.zeros(NV), np.eye(NV, N), np.ones(N))
     assert np.isnan(views(r)["phi"]).all()
+
+
+def test_the_residual_read_as_a_point_force():
+    """F = (J phi J^T)^-1 J phi r with r = M (qdot - qdot_before) / dt + b - tau; False (out kept) when singular."""
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(6, 6))
+    mass, phi = a @ a.T + np.eye(6), np.linalg.inv(a @ a.T + np.eye(6))
+    bias, jac, qdot, before, tau = (rng.normal(size=shape) for shape in (6, (3, 6), 6, 6, 6))
+    out = np.zeros(3)
+    assert residual_force(mass, bias, jac, phi, qdot, before, 1e-3, tau, out)
+    residual = mass @ (qdot - before) / 1e-3 + bias - tau
+    assert np.allclose(out, np.linalg.solve(jac @ phi @ jac.T, jac @ phi @ residual), rtol=1e-10)
+    kept = out.copy()
+    assert not residual_force(mass, bias, np.zeros((3, 6)), phi, qdot, before, 1e-3, tau, out)
+    assert np.array_equal(out, kept)
+    with pytest.raises(ValueError, match="dt 0: must be > 0 s"):
+        residual_force(mass, bias, jac, phi, qdot, before, 0.0, tau, out)
+    with pytest.raises(TypeError, match="qdot_before"):
+        residual_force(mass, bias, jac, phi, qdot, before[:5], 1e-3, tau, out)
 
 
 def test_bad_arguments_are_refused_by_name():

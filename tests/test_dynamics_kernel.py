@@ -60,10 +60,7 @@ def test_every_term_equals_pinocchio(controller_model):
             assert np.allclose(np.concatenate(dyn.frame_drift(f)), drift.vector, rtol=0, atol=1e-12)
         root = d.oMf[frames[0]]
         assert np.allclose(dyn.base_rotation(), root.rotation, rtol=0, atol=1e-12)
-        base = dyn.motion()
-        assert np.allclose(base.velocity, root.rotation @ v[:3], rtol=0, atol=1e-12)
-        assert np.allclose(base.angular, root.rotation @ v[3:6], rtol=0, atol=1e-12)
-        assert np.allclose(base.drift, np.cross(base.angular, base.velocity), rtol=0, atol=1e-12)
+        assert np.allclose(dyn.base_velocity(), root.rotation @ v[:3], rtol=0, atol=1e-12)
 
 
 def test_positions_alone_equal_pinocchio(controller_model):
@@ -76,9 +73,9 @@ def test_positions_alone_equal_pinocchio(controller_model):
     pin.updateFramePlacements(model, d)
     assert np.allclose(dyn.com(), d.com[0], rtol=0, atol=1e-12)
     assert np.allclose(dyn.frame_position(cm.hand_frame), d.oMf[cm.hand_frame].translation, rtol=0, atol=1e-12)
-    assert dyn.base is None
-    with pytest.raises(ControlError, match="update_positions"):
-        dyn.frame_jacobian(cm.hand_frame)
+    for stale in (lambda: dyn.frame_jacobian(cm.hand_frame), dyn.base_velocity):
+        with pytest.raises(ControlError, match="update_positions"):
+            stale()
 
 
 def test_the_views_are_read_only(controller_model):
@@ -114,6 +111,6 @@ def test_bad_arguments_are_refused_by_name(controller_model):
         _dynamics.Workspace(rows, frames[:2], gravity, armature)
     ws = _dynamics.Workspace(rows, frames, gravity, armature)
     with pytest.raises(ValueError, match="task kind 9"):
-        ws.task(9, np.zeros((1, model.nv + 2)))
-    with pytest.raises(TypeError, match=r"out: a float64 array of shape \(2, 21\)"):
-        ws.task(_dynamics.TASK_COM, np.zeros((3, model.nv + 2)))
+        ws.task(9, np.zeros(model.nv + 2))
+    with pytest.raises(TypeError, match=r"out: a float64 array of shape \(42, 1\)"):
+        ws.task(_dynamics.TASK_COM, np.zeros(3 * (model.nv + 2)))

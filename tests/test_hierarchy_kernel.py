@@ -3,10 +3,13 @@
 The controller's own tests (test_controller_exact, test_controller_levels) check the
 loop's properties through WholeBodyController; these pin the kernel itself: the same
 torque columns, ranks and projector as control_core.linalg.psd_pinv's rule on random,
-rank-deficient stacks, the yielding rows, and bad arguments refused by name.
+rank-deficient stacks, the stacking of the levels' rows (J* = J G, J v and the biases),
+the yielding rows, and bad arguments refused by name.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -14,11 +17,26 @@ import pytest
 from control_core._hierarchy import Hierarchy
 from control_core.linalg import RANK_RTOL, psd_pinv
 
-N = 12
+N, NV = 12, 19
 
 
-def numpy_loop(j_star, phi, biases, levels):
-    """levels: (dim, threshold, a_ref, yields) per level. Returns cols (N, 3), ranks, projectors."""
+class Levels(NamedTuple):
+    """What the controller hands the kernel: per level J_k (dim_k, NV) and Jdot_k v (dim_k,); G, v, phi*
+    and the three columns' bias accelerations (N, 3)."""
+
+    jacobians: list
+    drifts: list
+    unbar: np.ndarray
+    v: np.ndarray
+    phi: np.ndarray
+    columns: np.ndarray
+
+
+def numpy_loop(stack, levels):
+    """levels: (dim, threshold, a_ref, yields) per level. Returns cols (N, 3), ranks, projectors, xdot."""
+    jac = np.concatenate(stack.jacobians)
+    j_star, phi = jac @ stack.unbar, stack.phi
+    biases = j_star @ stack.columns - np.concatenate(stack.drifts)[:, None]
     j_phi = j_star @ phi
     sizes = (j_phi * j_star).sum(axis=1)
     cols = np.zeros((N, 3))
@@ -42,12 +60,13 @@ def numpy_loop(j_star, phi, biases, levels):
             null = np.eye(N) - jbar_j if null is None else null - jbar_j
         ranks.append(rank)
         projs.append(proj)
-    return cols, ranks, projs
+    return cols, ranks, projs, jac @ stack.v
 
 
-def kernel_loop(j_star, phi, biases, levels):
+def kernel_loop(stack, levels):
     h = Hierarchy(N, RANK_RTOL)
-    h.start(j_star, phi, biases)
+    xdot = np.empty(sum(len(d) for d in stack.drifts))
+    h.start(*stack, xdot)
     ranks, projs = [], []
     for k, (dim, threshold, a_ref, yields) in enumerate(levels):
         proj = np.empty((dim, dim))
@@ -56,25 +75,28 @@ def kernel_loop(j_star, phi, biases, levels):
         h.apply(a_ref, yields, k == len(levels) - 1)
     cols = np.empty((N, 3))
     h.columns(cols)
-    return cols, ranks, projs
+    return cols, ranks, projs, xdot
 
 
-def random_stack(rng, dims, duplicate_rows=()):
-    """A random SPD phi and stacked rows; rows in duplicate_rows repeat a higher level's row (rank loss)."""
+def random_stack(rng, dims, duplicate_rows=()) -> Levels:
+    """Random levels and a random SPD phi; rows in duplicate_rows repeat a higher level's row (rank loss)."""
     a = rng.normal(size=(N, N))
     phi = a @ a.T + 0.1 * np.eye(N)
-    j_star = rng.normal(size=(sum(dims), N))
+    jac = rng.normal(size=(sum(dims), NV))
     for target, source in duplicate_rows:
-        j_star[target] = j_star[source]
-    biases = rng.normal(size=(sum(dims), 3))
-    return j_star, phi, biases
+        jac[target] = jac[source]
+    splits = np.cumsum(dims)[:-1]
+    drifts = np.split(rng.normal(size=sum(dims)), splits)
+    return Levels(
+        np.split(jac, splits), drifts, rng.normal(size=(NV, N)), rng.normal(size=NV), phi, rng.normal(size=(N, 3))
+    )
 
 
 @pytest.mark.parametrize("seed", range(6))
 def test_kernel_matches_the_numpy_loop(seed):
     rng = np.random.default_rng(seed)
     dims = [2, 3, 1, 9, 3]  # goal mode's levels: 18 rows, more than the 12 torques: the last levels lose rank
-    j_star, phi, biases = random_stack(rng, dims, duplicate_rows=[(5, 0)])  # the heading row repeats a COM row
+    stack = random_stack(rng, dims, duplicate_rows=[(5, 0)])  # the heading row repeats a COM row
     levels = [
         (2, 0.0, rng.normal(size=2), False),
         (3, 0.05, rng.normal(size=3), False),
@@ -82,8 +104,9 @@ def test_kernel_matches_the_numpy_loop(seed):
         (9, 0.01, rng.normal(size=9), False),
         (3, 0.0, rng.normal(size=3), np.array([True, True, False])),
     ]
-    cols, ranks, projs = kernel_loop(j_star, phi, biases, levels)
-    ref_cols, ref_ranks, ref_projs = numpy_loop(j_star, phi, biases, levels)
+    cols, ranks, projs, xdot = kernel_loop(stack, levels)
+    ref_cols, ref_ranks, ref_projs, ref_xdot = numpy_loop(stack, levels)
+    np.testing.assert_allclose(xdot, ref_xdot, rtol=1e-12, atol=1e-12)
     assert ranks == ref_ranks
     assert ranks[:3] == [2, 3, 0]  # the repeated row left its level no room
     np.testing.assert_allclose(cols, ref_cols, rtol=1e-9, atol=1e-9 * np.abs(ref_cols).max())
@@ -93,39 +116,46 @@ def test_kernel_matches_the_numpy_loop(seed):
 
 def test_a_yielding_level_takes_the_external_free_column():
     rng = np.random.default_rng(7)
-    j_star, phi, biases = random_stack(rng, [2, 3])
+    stack = random_stack(rng, [2, 3])
     a_ref = rng.normal(size=3)
     for yields in (True, np.array([False, True, True])):
-        cols, _, _ = kernel_loop(j_star, phi, biases, [(2, 0.0, np.zeros(2), False), (3, 0.0, a_ref, yields)])
-        ref, _, _ = numpy_loop(j_star, phi, biases, [(2, 0.0, np.zeros(2), False), (3, 0.0, a_ref, yields)])
+        cols = kernel_loop(stack, [(2, 0.0, np.zeros(2), False), (3, 0.0, a_ref, yields)])[0]
+        ref = numpy_loop(stack, [(2, 0.0, np.zeros(2), False), (3, 0.0, a_ref, yields)])[0]
         np.testing.assert_allclose(cols, ref, rtol=1e-9, atol=1e-12)
 
 
 def test_a_non_finite_level_gives_nan_not_a_crash():
     rng = np.random.default_rng(3)
-    j_star, phi, biases = random_stack(rng, [2, 3])
-    j_star[3, 4] = np.nan
-    cols, _, _ = kernel_loop(j_star, phi, biases, [(2, 0.0, np.zeros(2), False), (3, 0.0, np.zeros(3), False)])
+    stack = random_stack(rng, [2, 3])
+    stack.jacobians[1][1, 4] = np.nan
+    cols = kernel_loop(stack, [(2, 0.0, np.zeros(2), False), (3, 0.0, np.zeros(3), False)])[0]
     assert np.isnan(cols).any()  # the controller's guard turns this into holding the last torque
 
 
 def test_bad_arguments_are_refused_by_name():
     rng = np.random.default_rng(0)
-    j_star, phi, biases = random_stack(rng, [2, 3])
+    stack = random_stack(rng, [2, 3])
+    xdot = np.empty(5)
     h = Hierarchy(N, RANK_RTOL)
     with pytest.raises(ValueError, match="n_act 13"):
         Hierarchy(13, RANK_RTOL)
     with pytest.raises(ValueError, match=r"rank_rtol 2: must be in \[0, 1\)"):
         Hierarchy(N, 2.0)
-    with pytest.raises(TypeError, match="j_star"):
-        h.start(j_star.astype(np.float32), phi, biases)
-    with pytest.raises(TypeError, match="phi"):
-        h.start(j_star, phi[:, :11], biases)
-    with pytest.raises(TypeError, match="biases"):
-        h.start(j_star, phi, biases[:4])
-    with pytest.raises(TypeError, match="j_star"):
-        h.start(np.asfortranarray(j_star), phi, biases)
-    h.start(j_star, phi, biases)
+    for bad, match in (
+        (stack._replace(jacobians=[stack.jacobians[0].astype(np.float32), stack.jacobians[1]]), r"jacobians\[0\]"),
+        (stack._replace(drifts=[stack.drifts[0], stack.drifts[1][:2]]), r"drifts\[1\]"),
+        (stack._replace(unbar=stack.unbar[:, :11]), "unbar"),
+        (stack._replace(v=stack.v[:5]), "v"),
+        (stack._replace(phi=stack.phi[:, :11]), "phi"),
+        (stack._replace(columns=stack.columns[:4]), "bias_columns"),
+    ):
+        with pytest.raises(TypeError, match=match):
+            h.start(*bad, xdot)
+    with pytest.raises(ValueError, match="2 jacobians and 1 drifts"):
+        h.start(*stack._replace(drifts=stack.drifts[:1]), xdot)
+    with pytest.raises(TypeError, match="xdot_out"):
+        h.start(*stack, np.empty(4))
+    h.start(*stack, xdot)
     with pytest.raises(RuntimeError, match="before project"):
         h.apply(np.zeros(2), False, False)
     with pytest.raises(ValueError, match="level of 6 rows"):
@@ -139,3 +169,17 @@ def test_bad_arguments_are_refused_by_name():
         h.apply(np.zeros(2), np.array([1, 0]), False)
     with pytest.raises(TypeError, match="out"):
         h.columns(np.empty((12, 2)))
+
+
+def test_strided_inputs_are_read_by_value_and_outputs_must_be_contiguous():
+    rng = np.random.default_rng(9)
+    stack = random_stack(rng, [2, 3])
+    levels = [(2, 0.0, rng.normal(size=2), False), (3, 0.01, rng.normal(size=3), False)]
+    strided = stack._replace(
+        jacobians=[np.asfortranarray(j) for j in stack.jacobians], phi=np.asfortranarray(stack.phi)
+    )
+    assert np.array_equal(kernel_loop(strided, levels)[0], kernel_loop(stack, levels)[0])
+    h = Hierarchy(N, RANK_RTOL)
+    h.start(*stack, np.empty(5))
+    with pytest.raises(TypeError, match="out: a C-contiguous writable"):
+        h.columns(np.empty((3, N)).T)
