@@ -105,9 +105,19 @@ class Task(ABC):
         return self.evaluate(dyn).x.copy()
 
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
-        """Desired acceleration (dim,): a_ref = -kp clip(x - goal) - kv (xdot - goal_velocity)."""
-        error = np.minimum(np.maximum(state.x - self.goal, -self.max_error), self.max_error)
-        return -self.gains.kp * error - self.gains.kv * (xdot - self.goal_velocity)
+        """Desired acceleration (dim,): a_ref = -kp clip(x - goal) - kv (xdot - goal_velocity).
+
+        In Python floats: at 2 to 9 entries, numpy's seven calls cost more than the arithmetic (a NaN
+        anywhere stays NaN, which the controller's guard catches)."""
+        kp, kv, limit = self.gains.kp, self.gains.kv, self.max_error
+        return np.array(
+            [
+                -kp * min(max(x - g, -limit), limit) - kv * (r - gv)
+                for x, g, r, gv in zip(
+                    state.x.tolist(), self.goal.tolist(), xdot.tolist(), self.goal_velocity.tolist(), strict=True
+                )
+            ]
+        )
 
 
 class ComTask(Task):
