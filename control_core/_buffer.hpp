@@ -24,7 +24,8 @@ inline std::string number(double x) {
   return text;
 }
 
-// A float64 array of the expected shape (rows, cols; rows < 0: any), or a TypeError naming `what`.
+// A float64 array of the expected shape (rows, cols; a negative one: any), or a TypeError naming `what`.
+// A 1-D array is one column.
 // Inputs may be strided (a column of a matrix): they are copied to contiguous memory then, which the
 // 1 kHz path avoids by passing contiguous arrays. Outputs (writable) must be C-contiguous.
 class Buffer {
@@ -47,13 +48,15 @@ class Buffer {
                       std::string_view(view_.format) == "=d");
     Py_ssize_t r = view_.ndim >= 1 ? view_.shape[0] : 1;
     Py_ssize_t c = view_.ndim == 2 ? view_.shape[1] : 1;
-    bool shape_ok = (view_.ndim == 2 || (view_.ndim == 1 && cols == 1)) && (rows < 0 || r == rows) && c == cols;
+    bool shape_ok = (view_.ndim == 2 || (view_.ndim == 1 && cols <= 1)) && (rows < 0 || r == rows) &&
+                    (cols < 0 || c == cols);
     if (!is_double || !shape_ok) {
       PyErr_Format(PyExc_TypeError, "%s: a float64 array of shape (%zd, %zd) is required, got format %s ndim %d", what,
-                   rows < 0 ? r : rows, cols, view_.format ? view_.format : "?", view_.ndim);
+                   rows < 0 ? r : rows, cols < 0 ? c : cols, view_.format ? view_.format : "?", view_.ndim);
       return false;
     }
     rows_ = r;
+    cols_ = c;
     data_ = static_cast<double*>(view_.buf);
     if (!PyBuffer_IsContiguous(&view_, 'C')) {
       if (writable) {
@@ -68,10 +71,11 @@ class Buffer {
   }
   double* data() const { return data_; }
   Py_ssize_t rows() const { return rows_; }
+  Py_ssize_t cols() const { return cols_; }
 
  private:
   Py_buffer view_;
-  Py_ssize_t rows_ = 0;
+  Py_ssize_t rows_ = 0, cols_ = 0;
   double* data_ = nullptr;
   std::vector<double> copy_;
 };

@@ -9,7 +9,8 @@
 //   r.layout: {name: (offset, rows, cols)} into the block of doubles the object exports read-only
 //   r.update(mass (nv, nv), bias (nv,), unbar (nv, n), free (n,)): M_r, phi*, G^T (b + g), w
 //   r.set_external(force (nv,)): a known external generalized force this tick
-//   r.normal_force_terms(normal_rows (3, nv), normal_act (3, n)): wheel normal forces base - k tau
+//   r.normal_forces(normal_rows (3, nv), normal_act (3, n), torques (n, k), out (3, k)): the wheel normal
+//     forces the model predicts under k torque vectors
 //   residual_force(...): the operator's force from the reduced dynamics' residual (control_core.hand_force)
 //
 // free: 1.0 where the actuated coordinate moves, 0.0 where it is braked (its row and column of phi*
@@ -35,8 +36,7 @@ using Small = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxN, kM
 struct Impl {
   int nv, n;
   control_core::Block block;
-  Py_ssize_t mass_unbar, reduced_mass, phi, reduced_bias, bias_acceleration, external_acceleration, bias_columns,
-      normal_base, normal_gain;
+  Py_ssize_t mass_unbar, reduced_mass, phi, reduced_bias, bias_acceleration, external_acceleration, bias_columns;
   Eigen::VectorXd bias, external;  // b + g and the external force of this tick (nv,)
   bool has_external = false;
   Matrix unbar;                    // G (nv, n) of this tick
@@ -72,8 +72,6 @@ int reduction_init(ReductionObject* self, PyObject* args, PyObject* kwargs) {
   w->bias_acceleration = w->add("bias_acceleration", n, 1);  // w = phi* G^T (b + g)
   w->external_acceleration = w->add("external_acceleration", n, 1);  // phi* G^T f
   w->bias_columns = w->add("bias_columns", n, 3);  // w - phi* G^T f twice, then w
-  w->normal_base = w->add("normal_base", 3, 1);
-  w->normal_gain = w->add("normal_gain", 3, n);
   w->bias = w->external = Eigen::VectorXd::Zero(nv);
   w->unbar = Matrix::Zero(nv, n);
   self->impl = w.release();
@@ -156,25 +154,30 @@ PyObject* reduction_set_external(ReductionObject* self, PyObject* args) {
 }
 
 // f = base - k tau with base = R (b + g) - R A G (w - phi* G^T f) - R f and k = R_act - R A G phi*,
-// R the normal rows of (J_c J_c^T)^-1 J_c: control_core.constraints.ConstrainedDynamics.normal_force_terms.
-PyObject* reduction_normal_force_terms(ReductionObject* self, PyObject* args) {
-  PyObject *r_obj, *a_obj;
-  if (!PyArg_ParseTuple(args, "OO", &r_obj, &a_obj)) return nullptr;
+// R the normal rows of (J_c J_c^T)^-1 J_c: control_core.constraints.ConstrainedDynamics.normal_forces.
+PyObject* reduction_normal_forces(ReductionObject* self, PyObject* args) {
+  PyObject *r_obj, *a_obj, *t_obj, *o_obj;
+  if (!PyArg_ParseTuple(args, "OOOO", &r_obj, &a_obj, &t_obj, &o_obj)) return nullptr;
   Impl* w = checked(self);
   if (w == nullptr) return nullptr;
   const int nv = w->nv, n = w->n;
-  Buffer rows, act;
-  if (!rows.get(r_obj, "normal_rows", 3, nv, false) || !act.get(a_obj, "normal_act", 3, n, false)) return nullptr;
+  Buffer rows, act, tau, out;
+  if (!rows.get(r_obj, "normal_rows", 3, nv, false) || !act.get(a_obj, "normal_act", 3, n, false) ||
+      !tau.get(t_obj, "torques", n, -1, false) || !out.get(o_obj, "out", 3, tau.cols(), true)) {
+    return nullptr;
+  }
   const RowMap r(rows.data(), 3, nv);
   Eigen::Matrix<double, 3, Eigen::Dynamic, Eigen::RowMajor, 3, kMaxN> lag(3, n);
   lag.noalias() = r * w->view(w->mass_unbar, nv, n);
-  auto base = w->view(w->normal_base, 3, 1);
-  base.noalias() = r * w->bias;
+  Eigen::Vector3d base = r * w->bias;
   base.noalias() -= lag * w->view(w->bias_columns, n, 3).col(0);
   if (w->has_external) base.noalias() -= r * w->external;
-  auto gain = w->view(w->normal_gain, 3, n);
+  Eigen::Matrix<double, 3, Eigen::Dynamic, Eigen::RowMajor, 3, kMaxN> gain(3, n);
   gain = RowMap(act.data(), 3, n);
   gain.noalias() -= lag * w->view(w->phi, n, n);
+  auto forces = RowMapMut(out.data(), 3, tau.cols());
+  forces.noalias() = -gain * RowMap(tau.data(), n, tau.cols());
+  forces.colwise() += base;
   Py_RETURN_NONE;
 }
 
@@ -240,8 +243,8 @@ PyMethodDef reduction_methods[] = {
      "update(mass (nv, nv), bias (nv,), unbar (nv, n), free (n,)): M_r, phi*, G^T (b + g), w"},
     {"set_external", reinterpret_cast<PyCFunction>(reduction_set_external), METH_VARARGS,
      "set_external(force (nv,)): its acceleration phi* G^T f and the bias columns"},
-    {"normal_force_terms", reinterpret_cast<PyCFunction>(reduction_normal_force_terms), METH_VARARGS,
-     "normal_force_terms(normal_rows (3, nv), normal_act (3, n)): normal_base and normal_gain"},
+    {"normal_forces", reinterpret_cast<PyCFunction>(reduction_normal_forces), METH_VARARGS,
+     "normal_forces(normal_rows (3, nv), normal_act (3, n), torques (n, k), out (3, k)): wheel loads, N"},
     {nullptr, nullptr, 0, nullptr}};
 
 PyGetSetDef reduction_getset[] = {

@@ -7,9 +7,9 @@
 // measures it). Everything stays in fixed-capacity, stack-allocated Eigen
 // matrices: no allocation on the 1 kHz path.
 //
-// The Python side keeps what is not arithmetic: the tasks, their references and the
-// posture's self-motion law run between the two calls of a level, so that each law
-// has one implementation.
+// The Python side keeps what is not arithmetic: the tasks and their references run between
+// the two calls of a level. The posture's self-motion law is here (one implementation, which
+// control_core.posture.self_motion_acceleration calls too).
 //
 //   h = Hierarchy(n_act, rank_rtol)
 //   h.start(jacobians, drifts, unbar (nv, n), v (nv,), phi (n, n), bias_columns (n, 3), xdot_out (rows,))
@@ -17,6 +17,8 @@
 //     stacked (rows in all), J* = J G, their rates J v written to xdot_out, and the three torque
 //     columns' biases J* c - Jdot v formed (c: control_core.constraints' bias_columns)
 //   per level:  rank = h.project(dim, threshold, projector_out or None)
+//               (or, for the posture: rank = h.project_self_motion(dim, threshold, error, xdot, kp, kv, ke,
+//               dt, a_out), whose reference is the self-motion law, Phi_dot from the last tick's Phi)
 //               h.apply(a_ref (dim,), yields, last)
 //   h.columns(out (n, 3))
 //
@@ -60,6 +62,9 @@ struct HierarchyObject {
   Mat<kMaxActuated, kMaxActuated> j_prec;  // (dim, n)
   Mat<kMaxActuated, kMaxActuated> phi_jt;  // (n, dim)
   Mat<kMaxActuated, kMaxActuated> lam;     // (dim, dim)
+  // The self-motion level's projector of the last tick and its rank (-1: none), for Phi_dot.
+  Mat<kMaxActuated, kMaxActuated> prev_proj;
+  int prev_rank;
 };
 
 int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
@@ -85,6 +90,8 @@ int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
   new (&self->j_prec) decltype(self->j_prec)();
   new (&self->phi_jt) decltype(self->phi_jt)();
   new (&self->lam) decltype(self->lam)();
+  new (&self->prev_proj) decltype(self->prev_proj)();
+  self->prev_rank = -1;
   self->n = n;
   self->rank_rtol = rtol;
   self->rows = self->row = self->dim = 0;
@@ -168,22 +175,18 @@ PyObject* hierarchy_start(HierarchyObject* self, PyObject* args) {
   Py_RETURN_NONE;
 }
 
-// Damped pseudo-inverse of the level's metric (control_core.linalg.psd_pinv's rule), its rank, and
-// optionally the orthogonal projector onto the kept range.
-PyObject* hierarchy_project(HierarchyObject* self, PyObject* args) {
-  int dim;
-  double threshold;
-  PyObject* proj_obj;
-  if (!PyArg_ParseTuple(args, "idO", &dim, &threshold, &proj_obj)) return nullptr;
-  const int n = self->n;
-  if (dim < 1 || dim > n || self->row + dim > self->rows) {
+bool check_level(HierarchyObject* self, int dim) {
+  if (dim < 1 || dim > self->n || self->row + dim > self->rows) {
     PyErr_Format(PyExc_ValueError, "level of %d rows at row %d: the stacked rows are %d (at most %d per level)", dim,
-                 self->row, self->rows, n);
-    return nullptr;
+                 self->row, self->rows, self->n);
+    return false;
   }
-  Buffer proj;
-  const bool want_proj = proj_obj != Py_None;
-  if (want_proj && !proj.get(proj_obj, "projector_out", dim, dim, true)) return nullptr;
+  return true;
+}
+
+// Damped pseudo-inverse of the level's metric (control_core.linalg.psd_pinv's rule) and its rank; the
+// orthogonal projector onto the kept range into proj unless null (NaN throughout for a non-finite metric).
+int project_level(HierarchyObject* self, int dim, double threshold, Mat<kMaxActuated, kMaxActuated>* proj) {
   self->dim = dim;
   if (self->has_null) {
     self->j_prec.noalias() = self->j.middleRows(self->row, dim) * self->null;
@@ -198,8 +201,8 @@ PyObject* hierarchy_project(HierarchyObject* self, PyObject* args) {
   Eigen::SelfAdjointEigenSolver<Mat<kMaxActuated, kMaxActuated>> eig(metric);  // reads the lower triangle
   if (eig.info() != Eigen::Success) {  // a non-finite metric: NaN out, the controller's guard holds
     self->lam.setConstant(dim, dim, std::numeric_limits<double>::quiet_NaN());
-    if (want_proj) RowMapMut(proj.data(), dim, dim).setConstant(std::numeric_limits<double>::quiet_NaN());
-    return PyLong_FromLong(0);
+    if (proj != nullptr) proj->setConstant(dim, dim, std::numeric_limits<double>::quiet_NaN());
+    return 0;
   }
   const auto& values = eig.eigenvalues();  // ascending
   const auto& vecs = eig.eigenvectors();
@@ -215,10 +218,102 @@ PyObject* hierarchy_project(HierarchyObject* self, PyObject* args) {
     rank += x > cut;
   }
   self->lam.noalias() = vecs * s_inv.asDiagonal() * vecs.transpose();
-  if (want_proj) {  // kept directions are the last `rank` (ascending order)
-    RowMapMut(proj.data(), dim, dim).noalias() = vecs.rightCols(rank) * vecs.rightCols(rank).transpose();
+  if (proj != nullptr) {  // kept directions are the last `rank` (ascending order)
+    proj->noalias() = vecs.rightCols(rank) * vecs.rightCols(rank).transpose();
   }
+  return rank;
+}
+
+PyObject* hierarchy_project(HierarchyObject* self, PyObject* args) {
+  int dim;
+  double threshold;
+  PyObject* proj_obj;
+  if (!PyArg_ParseTuple(args, "idO", &dim, &threshold, &proj_obj)) return nullptr;
+  if (!check_level(self, dim)) return nullptr;
+  Buffer out;
+  const bool want_proj = proj_obj != Py_None;
+  if (want_proj && !out.get(proj_obj, "projector_out", dim, dim, true)) return nullptr;
+  Mat<kMaxActuated, kMaxActuated> proj;
+  const int rank = project_level(self, dim, threshold, want_proj ? &proj : nullptr);
+  if (want_proj) RowMapMut(out.data(), dim, dim) = proj;
   return PyLong_FromLong(rank);
+}
+
+// The posture's self-motion law (control_core.posture states it and its Lyapunov property):
+// v = (ke Phi X - kp xdot + Phi_dot X) / kv with X = -kp e - kv xdot.
+template <typename P, typename D>
+void self_motion_law(const P& phi, const D& phi_dot, const double* error, const double* xdot, double kp, double kv,
+                     double ke, double* out) {
+  const int dim = static_cast<int>(phi.rows());
+  using Vec = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxActuated, 1>;
+  const Eigen::Map<const Eigen::VectorXd> e(error, dim), rate(xdot, dim);
+  const Vec x = -kp * e - kv * rate;
+  Eigen::Map<Eigen::VectorXd>(out, dim) = (ke * (phi * x) - kp * rate + phi_dot * x) / kv;
+}
+
+// A level whose reference is the self-motion law: its projector Phi, Phi_dot by a backward difference
+// over dt (across a rank change Phi jumps, and that jump is not a rate, so it is dropped), the law's v
+// into a_out. The level stays open for apply(a_out, ...).
+PyObject* hierarchy_project_self_motion(HierarchyObject* self, PyObject* args) {
+  int dim;
+  double threshold, kp, kv, ke, dt;
+  PyObject *e_obj, *x_obj, *a_obj;
+  if (!PyArg_ParseTuple(args, "idOOddddO", &dim, &threshold, &e_obj, &x_obj, &kp, &kv, &ke, &dt, &a_obj)) {
+    return nullptr;
+  }
+  if (!check_level(self, dim)) return nullptr;
+  if (!(kv > 0.0 && dt > 0.0)) {
+    PyErr_Format(PyExc_ValueError, "kv %s, dt %s: both must be > 0", control_core::number(kv).c_str(),
+                 control_core::number(dt).c_str());
+    return nullptr;
+  }
+  Buffer error, xdot, out;
+  if (!error.get(e_obj, "error", dim, 1, false) || !xdot.get(x_obj, "xdot", dim, 1, false) ||
+      !out.get(a_obj, "a_out", dim, 1, true)) {
+    return nullptr;
+  }
+  Mat<kMaxActuated, kMaxActuated> proj, proj_dot;
+  const int rank = project_level(self, dim, threshold, &proj);
+  if (self->prev_rank == rank && self->prev_proj.rows() == dim) {
+    proj_dot.noalias() = (proj - self->prev_proj) / dt;
+  } else {
+    proj_dot.setZero(dim, dim);
+  }
+  self->prev_proj = proj;
+  self->prev_rank = rank;
+  self_motion_law(proj, proj_dot, error.data(), xdot.data(), kp, kv, ke, out.data());
+  return PyLong_FromLong(rank);
+}
+
+PyObject* hierarchy_forget(HierarchyObject* self, PyObject*) {
+  self->prev_rank = -1;
+  Py_RETURN_NONE;
+}
+
+// posture.self_motion_acceleration: the same law for a given Phi and Phi_dot.
+PyObject* self_motion(PyObject*, PyObject* args) {
+  PyObject *p_obj, *d_obj, *e_obj, *x_obj, *o_obj;
+  double kp, kv, ke;
+  if (!PyArg_ParseTuple(args, "OOOOdddO", &p_obj, &d_obj, &e_obj, &x_obj, &kp, &kv, &ke, &o_obj)) return nullptr;
+  Buffer phi, phi_dot, error, xdot, out;
+  if (!phi.get(p_obj, "phi", -1, -1, false)) return nullptr;
+  const Py_ssize_t dim = phi.rows();
+  if (dim < 1 || dim > kMaxActuated || phi.cols() != dim) {
+    PyErr_Format(PyExc_ValueError, "phi: (%zd, %zd), a square matrix of at most %d rows", dim, phi.cols(),
+                 kMaxActuated);
+    return nullptr;
+  }
+  if (!phi_dot.get(d_obj, "phi_dot", dim, dim, false) || !error.get(e_obj, "error", dim, 1, false) ||
+      !xdot.get(x_obj, "xdot", dim, 1, false) || !out.get(o_obj, "out", dim, 1, true)) {
+    return nullptr;
+  }
+  if (!(kv > 0.0)) {
+    PyErr_Format(PyExc_ValueError, "kv %s: must be > 0", control_core::number(kv).c_str());
+    return nullptr;
+  }
+  self_motion_law(RowMap(phi.data(), dim, dim), RowMap(phi_dot.data(), dim, dim), error.data(), xdot.data(), kp, kv,
+                  ke, out.data());
+  Py_RETURN_NONE;
 }
 
 // The level's torque on the three columns, and the null space for the levels below it.
@@ -288,6 +383,11 @@ PyMethodDef hierarchy_methods[] = {
      "a new tick's stacked levels"},
     {"project", reinterpret_cast<PyCFunction>(hierarchy_project), METH_VARARGS,
      "project(dim, threshold, projector_out (dim, dim) or None) -> rank of the next level"},
+    {"project_self_motion", reinterpret_cast<PyCFunction>(hierarchy_project_self_motion), METH_VARARGS,
+     "project_self_motion(dim, threshold, error, xdot, kp, kv, ke, dt, a_out (dim,)) -> rank: the posture "
+     "level with the self-motion law as its reference"},
+    {"forget", reinterpret_cast<PyCFunction>(hierarchy_forget), METH_NOARGS,
+     "forget(): no last projector (the next self-motion level starts with Phi_dot = 0)"},
     {"apply", reinterpret_cast<PyCFunction>(hierarchy_apply), METH_VARARGS,
      "apply(a_ref (dim,), yields, last): the level's torque; its null space unless last"},
     {"columns", reinterpret_cast<PyCFunction>(hierarchy_columns), METH_VARARGS,
@@ -296,8 +396,13 @@ PyMethodDef hierarchy_methods[] = {
 
 PyTypeObject HierarchyType = {PyVarObject_HEAD_INIT(nullptr, 0)};
 
+PyMethodDef module_methods[] = {
+    {"self_motion", self_motion, METH_VARARGS,
+     "self_motion(phi, phi_dot, error, xdot, kp, kv, ke, out): the posture's self-motion law (control_core.posture)"},
+    {nullptr, nullptr, 0, nullptr}};
+
 PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_hierarchy", "The controller's level loop, compiled.", -1,
-                          nullptr};
+                          module_methods};
 
 }  // namespace
 

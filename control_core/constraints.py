@@ -114,7 +114,6 @@ class ConstrainedDynamics:
         # (12, 3): w - phi* G^T f twice, then w: the task biases of the controller's three torque
         # columns (control_core.controller) in one product.
         self.bias_columns = views["bias_columns"]
-        self._normal_base, self._normal_gain = views["normal_base"], views["normal_gain"]
         self.external = None
         self.set_wheels_locked(False)
 
@@ -170,17 +169,19 @@ class ConstrainedDynamics:
         drive = tau if external is None else tau + g.T @ external
         return g @ (self.phi @ drive - self.bias_acceleration + self.external_acceleration)
 
-    def normal_force_terms(self) -> tuple[np.ndarray, np.ndarray]:
-        """Wheel normal forces f = base - k_act tau (3,) N, affine in the torques (12,): base (3,), k_act (3, 12).
+    def normal_forces(self, torques: np.ndarray) -> np.ndarray:
+        """Wheel normal forces (3,) N that the model predicts under torques (12,), or (3, k) under (12, k).
 
-        With qddot = G (phi* tau - w + phi* G^T f) under an external force f, the constraint force
-        J_c^T lambda is the residual U^T tau + f - (b + g) - A qddot, and the ground pushes along n
-        with -lambda: base = R (b + g) - R A G (w - phi* G^T f) - R f and k_act = R U^T - R A G phi*,
-        R the normal rows of (J_c J_c^T)^-1 J_c. (Read-only views, valid until the next call.)
+        They are affine in the torques, f = base - k_act tau: with qddot = G (phi* tau - w + phi* G^T f)
+        under an external force f, the constraint force J_c^T lambda is the residual
+        U^T tau + f - (b + g) - A qddot, and the ground pushes along n with -lambda, so
+        base = R (b + g) - R A G (w - phi* G^T f) - R f and k_act = R U^T - R A G phi*, R the normal rows
+        of (J_c J_c^T)^-1 J_c.
         """
         s = self._state
-        self._reduction.normal_force_terms(s.normal_rows, s.normal_act)
-        return self._normal_base, self._normal_gain
+        out = np.empty((3, *torques.shape[1:]))
+        self._reduction.normal_forces(s.normal_rows, s.normal_act, torques, out)
+        return out
 
     def projections(self) -> Projections:
         """The paper's projections at the dynamics' state, computed the paper's way from A^-1."""

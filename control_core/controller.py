@@ -16,8 +16,10 @@ hand), and any level can near a singularity.
 The posture level may use the self-motion law (control_core.posture).
 The level loop's arithmetic is compiled (control_core/_hierarchy.cpp, on Eigen, with
 control_core.linalg.psd_pinv's inverse): through numpy its products of small
-matrices were more than half of the tick. The tasks' references and the
-self-motion law stay here, run between a level's projection and its torque.
+matrices were more than half of the tick. The tasks' references stay here, run
+between a level's projection and its torque; the posture's self-motion law runs in
+the kernel on the projector it has just computed (control_core.posture calls the same
+compiled law).
 
 Support guard: the model's wheel contacts are bilateral, so the law can ask
 the floor to pull a wheel down (seen: -775 N on the front wheel when the COM
@@ -39,7 +41,7 @@ from control_core._hierarchy import Hierarchy
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
 from control_core.linalg import RANK_RTOL, all_finite
-from control_core.posture import PostureGains, PostureMode, self_motion_acceleration
+from control_core.posture import PostureGains, PostureMode
 from control_core.tasks import PostureTask, Task, TaskState
 
 
@@ -96,16 +98,14 @@ class WholeBodyController:
         self.min_normal_force = min_normal_force
         PostureGains(1.0, 1.0, posture_ke)  # validate ke once, here
         self._posture_gains: tuple = (None, None)  # ((task gains, ke), PostureGains) last used
-        self._prev_phi: np.ndarray | None = None
         # The smallest wheel load (N) the model predicts under the last torque (support guard on).
         self.least_wheel_load = math.inf
-        self._prev_rank = -1
         self._last_tau = np.zeros(len(self.limits))
         self._hierarchy = Hierarchy(constraints.n_act, RANK_RTOL)
 
     def reset(self) -> None:
         """Forget the time history (Phi_dot) and the held torque, e.g. after re-enabling."""
-        self._prev_phi, self._prev_rank = None, -1
+        self._hierarchy.forget()
         self._last_tau[:] = 0.0
         self.least_wheel_load = math.inf
 
@@ -146,9 +146,12 @@ class WholeBodyController:
             row += task.dim
             xdot = xdot_all[sl]
             if self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
-                proj = np.empty((task.dim, task.dim))
-                rank = hierarchy.project(task.dim, task.singular_threshold, proj)
-                a_ref = self._self_motion_reference(task, state, xdot, proj, rank)
+                gains = self._self_motion_gains(task)
+                a_ref = np.empty(task.dim)
+                error = state.x - task.goal
+                rank = hierarchy.project_self_motion(
+                    task.dim, task.singular_threshold, error, xdot, gains.kp, gains.kv, gains.ke, self.dt, a_ref
+                )
             else:
                 rank = hierarchy.project(task.dim, task.singular_threshold, None)
                 a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
@@ -168,40 +171,28 @@ class WholeBodyController:
 
     def normal_forces(self, tau: np.ndarray) -> np.ndarray:
         """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,)."""
-        base, k_act = self.cons.normal_force_terms()
-        return base - k_act @ tau
+        return self.cons.normal_forces(tau)
 
     def _support_scale(self, cols: np.ndarray) -> float:
-        """cols (12, 2+): the full torque, then the hold torque."""
-        base, k_act = self.cons.normal_force_terms()
-        forces = (base[:, None] - k_act @ cols[:, :2]).tolist()  # (3, 2): full, hold
+        """cols (12, 3): the full torque, the hold torque and the hold without the external force."""
+        forces = self.cons.normal_forces(cols).tolist()  # (3, 3): under the full torque, the hold, ...
         scale, least = 1.0, math.inf
         f_min = self.min_normal_force
-        for ff, fh in forces:
+        for ff, fh, _ in forces:
             if ff < f_min and fh > ff:
                 scale = min(scale, max(0.0, (fh - f_min) / (fh - ff)))
-        for ff, fh in forces:
+        for ff, fh, _ in forces:
             least = min(least, fh + scale * (ff - fh))
         # Python's min passes NaN over; a non-finite prediction is no load at all (the tilt term fades out).
         self.least_wheel_load = least if math.isfinite(sum(forces[0] + forces[1] + forces[2])) else -math.inf
         return scale
 
-    def _self_motion_reference(
-        self, task: Task, state: TaskState, xdot: np.ndarray, proj: np.ndarray, rank: int
-    ) -> np.ndarray:
+    def _self_motion_gains(self, task: Task) -> PostureGains:
+        """The self-motion law's gains (built and validated when the task's gains change, not every tick)."""
         key = (task.gains, self.posture_ke)
-        if self._posture_gains[0] != key:  # built (and validated) when the gains change, not every tick
+        if self._posture_gains[0] != key:
             self._posture_gains = (key, PostureGains(task.gains.kp, max(task.gains.kv, 1e-3), self.posture_ke))
-        gains = self._posture_gains[1]
-        error = state.x - task.goal
-        # Phi_dot by a backward difference; across a rank change Phi jumps, and
-        # that jump is not a rate, so it is dropped.
-        if self._prev_phi is None or rank != self._prev_rank:
-            proj_dot = np.zeros_like(proj)
-        else:
-            proj_dot = (proj - self._prev_phi) / self.dt
-        self._prev_phi, self._prev_rank = proj, rank
-        return self_motion_acceleration(proj, proj_dot, error, xdot, gains)
+        return self._posture_gains[1]
 
     def held(self, tau_unsaturated: np.ndarray | None = None, levels: tuple[LevelReport, ...] = ()) -> ControlOutput:
         """The last valid torque, flagged invalid: for a tick whose inputs (or law) could not be used."""

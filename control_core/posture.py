@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from control_core._hierarchy import self_motion
 from control_core.errors import ConfigError
 
 
@@ -51,7 +52,10 @@ class PostureGains:
 def self_motion_acceleration(
     phi: np.ndarray, phi_dot: np.ndarray, error: np.ndarray, xdot: np.ndarray, gains: PostureGains
 ) -> np.ndarray:
-    """v (dim,) of the self-motion law; the closed loop is xddot = Phi v."""
-    x = -gains.kp * error - gains.kv * xdot
-    e = phi @ x
-    return (gains.ke * e - gains.kp * xdot + phi_dot @ x) / gains.kv
+    """v (dim,) of the self-motion law; the closed loop is xddot = Phi v.
+
+    Compiled (control_core/_hierarchy.cpp), where the controller's posture level runs the same law
+    on the projector it has just computed."""
+    out = np.empty(len(error))
+    self_motion(phi, phi_dot, error, xdot, gains.kp, gains.kv, gains.ke, out)
+    return out

@@ -77,4 +77,6 @@ def test_bad_arguments_are_refused_by_name():
     with pytest.raises(TypeError, match="force"):
         r.set_external(np.zeros(NV + 1))
     with pytest.raises(TypeError, match="normal_act"):
-        r.normal_force_terms(np.zeros((3, NV)), np.zeros((2, N)))
+        r.normal_forces(np.zeros((3, NV)), np.zeros((2, N)), np.zeros(N), np.zeros(3))
+    with pytest.raises(TypeError, match=r"out: a float64 array of shape \(3, 2\)"):
+        r.normal_forces(np.zeros((3, NV)), np.zeros((3, N)), np.zeros((N, 2)), np.zeros(3))

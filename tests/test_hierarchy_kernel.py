@@ -16,6 +16,7 @@ import pytest
 
 from control_core._hierarchy import Hierarchy
 from control_core.linalg import RANK_RTOL, psd_pinv
+from control_core.posture import PostureGains, self_motion_acceleration
 
 N, NV = 12, 19
 
@@ -183,3 +184,34 @@ def test_strided_inputs_are_read_by_value_and_outputs_must_be_contiguous():
     h.start(*stack, np.empty(5))
     with pytest.raises(TypeError, match="out: a C-contiguous writable"):
         h.columns(np.empty((3, N)).T)
+
+
+def test_the_self_motion_level_runs_the_law_on_its_projector():
+    """project_self_motion: the projector of project(), Phi_dot by a backward difference from the last
+    tick (zero on the first tick, after forget() and across a rank change), the law of control_core.posture."""
+    rng = np.random.default_rng(11)
+    first = random_stack(rng, [2, 3, 9])
+    second = first._replace(jacobians=[j + 1e-3 * rng.normal(size=j.shape) for j in first.jacobians])
+    error, xdot = rng.normal(size=9), rng.normal(size=9)
+    gains, dt = PostureGains(20.0, 9.0, 5.0), 1e-3
+    h = Hierarchy(N, RANK_RTOL)
+
+    def tick(stack):
+        h.start(*stack, np.empty(14))
+        for dim in (2, 3):
+            h.project(dim, 0.0, None)
+            h.apply(np.zeros(dim), False, False)
+        a_ref = np.empty(9)
+        rank = h.project_self_motion(9, 1e-4, error, xdot, gains.kp, gains.kv, gains.ke, dt, a_ref)
+        proj = kernel_loop(stack, [(2, 0.0, np.zeros(2), False), (3, 0.0, np.zeros(3), False), (9, 1e-4, a_ref, False)])
+        return a_ref, rank, proj[2][2]
+
+    a1, rank1, proj1 = tick(first)
+    a2, rank2, proj2 = tick(second)
+    assert rank1 == rank2 == 7  # 12 torques, 5 rows above
+    np.testing.assert_allclose(a1, self_motion_acceleration(proj1, np.zeros((9, 9)), error, xdot, gains), atol=1e-9)
+    expected = self_motion_acceleration(proj2, (proj2 - proj1) / dt, error, xdot, gains)
+    np.testing.assert_allclose(a2, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
+    h.forget()
+    a3, _, _ = tick(second)
+    np.testing.assert_allclose(a3, self_motion_acceleration(proj2, np.zeros((9, 9)), error, xdot, gains), atol=1e-9)
