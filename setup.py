@@ -28,36 +28,29 @@ PINOCCHIO_DEFINES = [
     ("BOOST_FUSION_INVOKE_MAX_ARITY", "12"),
 ]
 
+EIGEN = cmeel_include("cmeel-eigen") + "/eigen3"
+
+
+def extension(name: str, include_dirs: list[str], **options) -> Extension:
+    return Extension(
+        f"control_core.{name}",
+        sources=[f"control_core/{name}.cpp"],
+        depends=["control_core/_buffer.hpp"],
+        include_dirs=include_dirs,
+        language="c++",
+        extra_compile_args=FLAGS,
+        **options,
+    )
+
+
 setup(
     ext_modules=[
-        Extension(
-            "control_core._hierarchy",
-            sources=["control_core/_hierarchy.cpp"],
-            depends=["control_core/_buffer.hpp"],
-            include_dirs=[cmeel_include("cmeel-eigen") + "/eigen3"],
-            language="c++",
-            extra_compile_args=FLAGS,
-        ),
-        Extension(
-            "control_core._constraints",
-            sources=["control_core/_constraints.cpp"],
-            depends=["control_core/_buffer.hpp"],
-            include_dirs=[cmeel_include("cmeel-eigen") + "/eigen3"],
-            language="c++",
-            extra_compile_args=FLAGS,
-        ),
-        Extension(
-            "control_core._dynamics",
-            sources=["control_core/_dynamics.cpp"],
-            depends=["control_core/_buffer.hpp"],
-            include_dirs=[
-                cmeel_include("libpinocchio"),
-                cmeel_include("cmeel-boost"),
-                cmeel_include("cmeel-eigen") + "/eigen3",
-            ],
+        extension("_hierarchy", [EIGEN]),
+        extension("_constraints", [EIGEN]),
+        extension(
+            "_dynamics",
+            [cmeel_include("libpinocchio"), cmeel_include("cmeel-boost"), EIGEN],
             define_macros=PINOCCHIO_DEFINES,
-            language="c++",
-            extra_compile_args=FLAGS,
         ),
     ]
 )

@@ -124,4 +124,25 @@ class Block {
   std::map<std::string, Slot> slots_;
 };
 
+// The `layout` getter and the buffer export of a Python object whose `impl` (nullptr until __init__
+// has run) holds a Block named `block`: one definition for every kernel type.
+template <typename Object>
+PyObject* block_layout(Object* self, void*) {
+  if (self->impl == nullptr) {
+    PyErr_Format(PyExc_RuntimeError, "%s was not initialised", Py_TYPE(self)->tp_name);
+    return nullptr;
+  }
+  return self->impl->block.layout();
+}
+
+template <typename Object>
+int block_getbuffer(Object* self, Py_buffer* view, int flags) {
+  if (self->impl == nullptr) {
+    PyErr_Format(PyExc_RuntimeError, "%s was not initialised", Py_TYPE(self)->tp_name);
+    view->obj = nullptr;
+    return -1;
+  }
+  return self->impl->block.export_to(reinterpret_cast<PyObject*>(self), view, flags);
+}
+
 }  // namespace control_core

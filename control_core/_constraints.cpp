@@ -222,21 +222,8 @@ PyObject* residual_force(PyObject*, PyObject* args) {
   Py_RETURN_TRUE;
 }
 
-PyObject* reduction_layout(ReductionObject* self, void*) {
-  Impl* w = checked(self);
-  return w == nullptr ? nullptr : w->block.layout();
-}
-
-int reduction_getbuffer(ReductionObject* self, Py_buffer* view, int flags) {
-  Impl* w = checked(self);
-  if (w == nullptr) {
-    view->obj = nullptr;
-    return -1;
-  }
-  return w->block.export_to(reinterpret_cast<PyObject*>(self), view, flags);
-}
-
-PyBufferProcs reduction_buffer = {reinterpret_cast<getbufferproc>(reduction_getbuffer), nullptr};
+// The block, read-only: Python reads it through numpy views (control_core.kernel_views).
+PyBufferProcs reduction_buffer = {reinterpret_cast<getbufferproc>(control_core::block_getbuffer<ReductionObject>), nullptr};
 
 PyMethodDef reduction_methods[] = {
     {"update", reinterpret_cast<PyCFunction>(reduction_update), METH_VARARGS,
@@ -248,7 +235,7 @@ PyMethodDef reduction_methods[] = {
     {nullptr, nullptr, 0, nullptr}};
 
 PyGetSetDef reduction_getset[] = {
-    {"layout", reinterpret_cast<getter>(reduction_layout), nullptr,
+    {"layout", reinterpret_cast<getter>(control_core::block_layout<ReductionObject>), nullptr,
      "{name: (offset, rows, cols)}: where each output lies in the block of doubles", nullptr},
     {nullptr, nullptr, nullptr, nullptr, nullptr}};
 

@@ -432,22 +432,8 @@ PyObject* workspace_task(WorkspaceObject* self, PyObject* args) {
   Py_RETURN_NONE;
 }
 
-PyObject* workspace_layout(WorkspaceObject* self, void*) {
-  Impl* w = checked(self);
-  return w == nullptr ? nullptr : w->block.layout();
-}
-
-// The block, read-only: Python reads it through numpy views (np.frombuffer), never writes it.
-int workspace_getbuffer(WorkspaceObject* self, Py_buffer* view, int flags) {
-  Impl* w = checked(self);
-  if (w == nullptr) {
-    view->obj = nullptr;
-    return -1;
-  }
-  return w->block.export_to(reinterpret_cast<PyObject*>(self), view, flags);
-}
-
-PyBufferProcs workspace_buffer = {reinterpret_cast<getbufferproc>(workspace_getbuffer), nullptr};
+// The block, read-only: Python reads it through numpy views (control_core.kernel_views).
+PyBufferProcs workspace_buffer = {reinterpret_cast<getbufferproc>(control_core::block_getbuffer<WorkspaceObject>), nullptr};
 
 PyMethodDef workspace_methods[] = {
     {"update", reinterpret_cast<PyCFunction>(workspace_update), METH_VARARGS,
@@ -459,7 +445,7 @@ PyMethodDef workspace_methods[] = {
     {nullptr, nullptr, 0, nullptr}};
 
 PyGetSetDef workspace_getset[] = {
-    {"layout", reinterpret_cast<getter>(workspace_layout), nullptr,
+    {"layout", reinterpret_cast<getter>(control_core::block_layout<WorkspaceObject>), nullptr,
      "{name: (offset, rows, cols)}: where each output lies in the block of doubles", nullptr},
     {nullptr, nullptr, nullptr, nullptr, nullptr}};
 

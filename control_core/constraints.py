@@ -46,6 +46,7 @@ import pinocchio as pin
 
 from control_core import _constraints
 from control_core.dynamics import RobotDynamics
+from control_core.kernel_views import kernel_views
 from control_core.linalg import cross_rows, psd_pinv, spd_inverse
 
 
@@ -101,11 +102,7 @@ class ConstrainedDynamics:
         # The reduction runs compiled (control_core/_constraints.cpp); its outputs are read-only views,
         # valid until the next update: whoever keeps one across ticks copies it.
         self._reduction = _constraints.Reduction(nv, self.n_act)
-        block = np.frombuffer(self._reduction, dtype=float)
-        views = {
-            name: block[offset : offset + rows * cols].reshape((rows, cols) if cols > 1 else (rows,))
-            for name, (offset, rows, cols) in self._reduction.layout.items()
-        }
+        views = kernel_views(self._reduction)
         # A G (nv, 12); M_r (12, 12), SPD on the free block; phi* (12, 12); G^T (b + g) (12,);
         # w = phi* G^T (b + g) (12,): qddot_act = phi* tau - w; phi* G^T f (12,) of the external force.
         self._mass_unbar, self.reduced_mass, self.phi = views["mass_unbar"], views["reduced_mass"], views["phi"]

@@ -20,6 +20,7 @@ import pinocchio as pin
 
 from control_core import _dynamics
 from control_core.errors import ControlError
+from control_core.kernel_views import kernel_views
 from models.controller_model import ControllerModel
 
 _KINDS = {
@@ -72,11 +73,7 @@ class RobotDynamics:
         self._ws = _dynamics.Workspace(
             _joint_rows(model), np.array(frames, dtype=float), np.array(model.gravity.linear), np.array(model.armature)
         )
-        block = np.frombuffer(self._ws, dtype=float)
-        views = {
-            name: block[offset : offset + rows * cols].reshape((rows, cols) if cols > 1 else (rows,))
-            for name, (offset, rows, cols) in self._ws.layout.items()
-        }
+        views = kernel_views(self._ws)
         # A (nv, nv) kg / kg m^2 and b + g (nv,) N / N m.
         self.mass, self.bias = views["mass"], views["bias"]
         self._com, self._com_velocity, self._com_drift = views["com"], views["com_velocity"], views["com_drift"]

@@ -11,16 +11,9 @@ import numpy as np
 import pytest
 
 from control_core._constraints import Reduction, residual_force
+from control_core.kernel_views import kernel_views as views
 
 NV, N = 5, 3
-
-
-def views(reduction):
-    block = np.frombuffer(reduction, dtype=float)
-    return {
-        name: block[offset : offset + rows * cols].reshape(rows, cols)
-        for name, (offset, rows, cols) in reduction.layout.items()
-    }
 
 
 def test_the_inverse_is_the_free_blocks_and_braked_rows_are_zero():
@@ -34,7 +27,7 @@ def test_the_inverse_is_the_free_blocks_and_braked_rows_are_zero():
     assert np.allclose(out["reduced_mass"], reduced, atol=1e-12)
     assert np.allclose(out["phi"][1:, 1:], np.linalg.inv(reduced[1:, 1:]), atol=1e-12)
     assert not out["phi"][0].any() and not out["phi"][:, 0].any()
-    assert np.allclose(out["bias_acceleration"][:, 0], out["phi"] @ unbar.T @ bias, atol=1e-12)
+    assert np.allclose(out["bias_acceleration"], out["phi"] @ unbar.T @ bias, atol=1e-12)
     with pytest.raises(ValueError, match="read-only"):
         out["phi"][1, 1] = 0.0
 
