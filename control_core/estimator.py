@@ -60,8 +60,10 @@ class StateEstimator:
         self._q_hip, self._q_thorax = cm.q_index("hip"), cm.q_index("thorax")
         self._start = np.array(start_position, dtype=float)  # the base origin at the first update, world, m
         self._depth = constraints.contact_depth
-        self._contact_point: np.ndarray | None = None  # under the origin, at the contact level, world, m
-        self._normal = np.array([0.0, 0.0, 1.0])  # the base z-axis of the last update (the IMU's)
+        # Under the origin, at the contact level, world, m (3 floats), and the base z-axis of the last
+        # update (the IMU's).
+        self._contact_point: tuple[float, float, float] | None = None
+        self._normal = (0.0, 0.0, 1.0)
         self._q = cm.neutral()
         self.wheels = WheelOdometry(np.linalg.inv(constraints.wheels_to_planar_twist))
         # The actuated velocities (12,) rad/s of the last update: the encoders', the wheels' made
@@ -70,12 +72,16 @@ class StateEstimator:
 
     def update(self, fb: BusFeedback) -> EstimatedState:
         q = self._q
-        w, x, y, z = fb.imu_quat
-        normal = np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)))  # the base z-axis
+        # The base's pose in floats: at three and four entries numpy's calls cost more than the arithmetic.
+        w, x, y, z = fb.imu_quat.tolist()
+        nx, ny, nz = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)  # the base z-axis
+        depth = self._depth
         if self._contact_point is None:  # the start position is the origin's
-            self._contact_point = self._start - self._depth * normal
-        self._normal = normal
-        q[0:3] = self._contact_point + self._depth * normal
+            sx, sy, sz = self._start.tolist()
+            self._contact_point = (sx - depth * nx, sy - depth * ny, sz - depth * nz)
+        self._normal = (nx, ny, nz)
+        cx, cy, cz = self._contact_point
+        q[0:3] = (cx + depth * nx, cy + depth * ny, cz + depth * nz)
         q[3:7] = (x, y, z, w)
         q[self._q_act] = fb.position
         q[self._q_thorax] = q[self._q_hip]
@@ -90,7 +96,9 @@ class StateEstimator:
         v[5] = yaw_rate
         self.dyn.update(q, v)
         self.cons.update()
-        self._contact_point = self._contact_point + self.dt * self.dyn.base_velocity()
+        vx, vy, vz = self.dyn.base_velocity().tolist()
+        dt = self.dt
+        self._contact_point = (cx + dt * vx, cy + dt * vy, cz + dt * vz)
         return EstimatedState(q=q.copy(), v=v)
 
     @property
@@ -99,4 +107,4 @@ class StateEstimator:
         update, the origin `contact_depth` above it at the last update's tilt (the start before any)."""
         if self._contact_point is None:
             return self._start.copy()
-        return self._contact_point + self._depth * self._normal
+        return np.array(self._contact_point) + self._depth * np.array(self._normal)

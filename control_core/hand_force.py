@@ -60,8 +60,11 @@ class HandForceObserver:
             raw = self._raw
             # False for a singular hand metric or anything not finite: the last estimate is kept.
             if residual_force(mass, bias, hand, cons.phi, qdot_act, qdot_before, self.dt, tau_applied, raw):
-                force = self.force + self._weight * (raw - self.force)
-                self.force = np.minimum(np.maximum(force, -self.max_force), self.max_force)
+                # In floats: three entries cost less than four numpy calls.
+                w, top, last = self._weight, self.max_force, self.force.tolist()
+                self.force = np.array(
+                    [min(max(f + w * (r - f), -top), top) for f, r in zip(last, raw.tolist(), strict=True)]
+                )
         dyn = cons.dyn
         hand = dyn.frame_jacobian(dyn.cm.hand_frame)[:3] @ cons.unbar_c
         # Copies: the reduction's outputs are views that the next tick overwrites.
