@@ -96,10 +96,15 @@ class WholeBodyController:
         self.posture_ke = posture_ke
         # Support guard (N): the model's contacts are bilateral, the floor's are not.
         self.min_normal_force = min_normal_force
+        # (N) or None: how much the references may take off a wheel's load under the hold torque. The
+        # omni wheels' rollers swing the rear wheels' loads by up to +-150-200 N at walking speed, so a
+        # reference that unloads a wheel by as much lifts it though the model still predicts a load.
+        self.max_load_swing: float | None = None
         PostureGains(1.0, 1.0, posture_ke)  # validate ke once, here
         self._posture_gains: tuple = (None, None)  # ((task gains, ke), PostureGains) last used
         # The smallest wheel load (N) the model predicts under the last torque (support guard on).
         self.least_wheel_load = math.inf
+        self.support_scale = 1.0  # the support guard's weight of the last tick
         self._last_tau = np.zeros(len(self.limits))
         self._hierarchy = Hierarchy(constraints.n_act, RANK_RTOL)
 
@@ -167,6 +172,7 @@ class WholeBodyController:
             # that keeps every wheel pressed on the ground.
             scale = self._support_scale(cols)
             tau = hold + scale * (tau - hold)
+        self.support_scale = scale
         return self._limit(tau, tuple(reports), scale)
 
     def normal_forces(self, tau: np.ndarray) -> np.ndarray:
@@ -177,10 +183,12 @@ class WholeBodyController:
         """cols (12, 3): the full torque, the hold torque and the hold without the external force."""
         forces = self.cons.normal_forces(cols).tolist()  # (3, 3): under the full torque, the hold, ...
         scale, least = 1.0, math.inf
-        f_min = self.min_normal_force
+        f_min, swing = self.min_normal_force, self.max_load_swing
         for ff, fh, _ in forces:
-            if ff < f_min and fh > ff:
-                scale = min(scale, max(0.0, (fh - f_min) / (fh - ff)))
+            # With max_load_swing set, the references may not take more than that off a wheel's hold load either.
+            floor = f_min if swing is None else max(f_min, fh - swing)
+            if ff < floor and fh > ff:
+                scale = min(scale, max(0.0, (fh - floor) / (fh - ff)))
         for ff, fh, _ in forces:
             least = min(least, fh + scale * (ff - fh))
         # Python's min passes NaN over; a non-finite prediction is no load at all (the tilt term fades out).

@@ -87,7 +87,14 @@ UNPARK_HAND_ERROR = 0.03  # m
 # An operator leading by the hand (guide mode, control_core.hand_force): a horizontal pull above
 # LEAD_FORCE releases the parked base, and the base's velocity goal is LEAD_ADMITTANCE times it.
 LEAD_FORCE = 15.0  # N
-LEAD_ADMITTANCE = 0.01  # m/s per N
+LEAD_ADMITTANCE = 0.02  # m/s per N
+LEAD_DAMPING = 2.0  # 1/s
+LEAD_LOAD_SWING = 60.0  # N
+LEAD_SWING_FREE_M, LEAD_SWING_PER_M = 0.003, 20000.0  # m, N/m
+# Led by the hand, the COM task's gains are the intent's scaled by these (kp, kv): its error to a velocity it
+# cannot see (the base tilting over a change of slope, ComTask.tilt_rate) is kv v / kp, and the support guard
+# (LEAD_LOAD_SWING) holds its corrections back at the ramp's edges (120, 22 -> 180, 16).
+LEAD_COM_GAINS = (1.5, 16.0 / 22.0)
 CROSSFADE_S = 0.1  # s, blend from the old law's torque after a change of hand or posture mode
 GAIN_TAU_S = 0.05
 # The hand-force estimate's low-pass (control_core.hand_force): slow enough to leave the roller
@@ -179,6 +186,7 @@ class ControlCore:
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
         )
+        self.controller.max_load_swing = LEAD_LOAD_SWING if self._hand_mode is HandMode.GUIDE else None
         self._tilt_weight = 1.0 - math.exp(-2.0 * math.pi * TILT_CUTOFF_HZ * dt)
         self._tilt = np.zeros(2)
         self._glide = 1.0 - math.exp(-dt / GAIN_TAU_S)  # first-order weight a tick, gains and goal rates
@@ -196,6 +204,7 @@ class ControlCore:
         self._parked = False
         self._still_s = 0.0
         self._last_hand_error = np.zeros(3)
+        self._last_com_error = np.zeros(2)
         self._last_estimate = EstimatedState(cm.neutral(), np.zeros(cm.model.nv))
 
     @property
@@ -232,6 +241,11 @@ class ControlCore:
         """The controller's levels for the current stage and hand mode, and whether the base level holds
         its heading: while the arm is shaped and in guide mode (goal mode holds it in its own level)."""
         self.controller.tasks = self._tasks()
+        # Led by the hand, the COM task's corrections may not swing a wheel's load by more than
+        # LEAD_LOAD_SWING (seen: the torso's lean after the ramp's foot took 130 N off a rear wheel, which
+        # the rollers' ripple then lifted). In goal mode the base follows the goal through the posture, the
+        # lowest level, and a guard that often held it back made it lag the goal (slope-goal: COM 47 mm).
+        self.controller.max_load_swing = LEAD_LOAD_SWING if self._hand_mode is HandMode.GUIDE else None
         self.base.hold_heading(self._shaping_s is not None or self._hand_mode is HandMode.GUIDE)
 
     # -- intent to task settings ----------------------------------------------
@@ -263,7 +277,7 @@ class ControlCore:
             self._shape_arm(hand)
         hand_target = intent.hand_goal
         if hand_target is None:
-            hand_target = self._guide_rest if self._hand_mode is HandMode.GUIDE else self._held_world_goal
+            hand_target = self._guide_rest_target() if self._hand_mode is HandMode.GUIDE else self._held_world_goal
         for task, target, speed in (
             (self.com, np.zeros(2), COM_GOAL_SPEED),
             (hand, hand_target, self._hand_goal_speed(hand_target, switched)),
@@ -329,13 +343,31 @@ class ControlCore:
             # nominal and the base crept 3 cm; on the flat, resting the hand short of the home
             # offset tipped slope-guide on the way down).
             near = math.sqrt(error @ error) < POSTURE_SHAPED
-            self._guide_rest = self.nominal_guide_offset if near else self.guide.coordinate(self.dyn)
+            rest = self.nominal_guide_offset if near else self._levelled(self.guide.coordinate(self.dyn))
+            self._guide_rest = rest
         hand.set_goal(current)  # bumpless when it joins
+
+    def _levelled(self, offset: np.ndarray) -> np.ndarray:
+        """A hand offset in base axes (3,) in heading axes (the base's yaw only)."""
+        h0, h1 = self.dyn.heading_direction()
+        x, y, z = (self.dyn.base_rotation() @ offset).tolist()
+        return np.array([h0 * x + h1 * y, h0 * y - h1 * x, z])
+
+    def _guide_rest_target(self) -> np.ndarray:
+        """The guide goal with no operator goal, in base axes: the rest offset held in heading axes, so a
+        base that tilts over a change of slope does not swing the hand back and up under the operator's
+        grip (seen: 10 cm at the ramp's foot, which stretched the grip to its cap)."""
+        h0, h1 = self.dyn.heading_direction()
+        x, y, z = self._guide_rest.tolist()
+        return self.dyn.base_rotation().T @ np.array([h0 * x - h1 * y, h1 * x + h0 * y, z])
 
     def _glide_gains(self, intent: Intent) -> None:
         alpha = self._glide
+        com = intent.com_gains
+        if self._hand_mode is HandMode.GUIDE:  # led by the hand: a stiffer, less damped COM (LEAD_COM_GAINS)
+            com = Gains(LEAD_COM_GAINS[0] * com.kp, LEAD_COM_GAINS[1] * com.kv)
         for t, target in (
-            (self.com, intent.com_gains),
+            (self.com, com),
             (self.guide, intent.hand_gains),
             (self.world_hand, intent.hand_gains),
             (self.posture, intent.posture_gains),
@@ -343,7 +375,9 @@ class ControlCore:
         ):
             t.gains = _glided(t.gains, target.kp, target.kv, alpha)
         base = self.base
-        base.gains = _glided(base.gains, PARK_KP if self._parked else 0.0, intent.base_damping, alpha)
+        # A base led by the hand damps its translation toward the lead's velocity goal at least LEAD_DAMPING.
+        damping = max(intent.base_damping, LEAD_DAMPING) if self._hand_mode is HandMode.GUIDE else intent.base_damping
+        base.gains = _glided(base.gains, PARK_KP if self._parked else 0.0, damping, alpha)
         # In goal mode the heading task holds the heading; the base level (last) only damps it.
         if self._hand_mode is HandMode.GUIDE:
             kp, kv = intent.heading_gains.kp, intent.heading_gains.kv
@@ -384,7 +418,8 @@ class ControlCore:
         self._tilt += self._tilt_weight * (fb.imu_gyro[:2] - self._tilt)
         low, high = TILT_LOAD_N
         fade = min(1.0, max(0.0, (self.controller.least_wheel_load - low) / (high - low)))
-        self.com.tilt_rate = fade * self._tilt
+        # Where the support guard holds the references back, the tilt term is held back as much.
+        self.com.tilt_rate = (fade * self.controller.support_scale) * self._tilt
 
     def _observe_hand_force(self, fb: BusFeedback, intent: Intent) -> None:
         """The operator's pull, estimated while the whole-body law drives a free base, into this tick's model."""
@@ -421,6 +456,10 @@ class ControlCore:
         if not self._feedback_ok:
             out = self.controller.held()  # a malformed cycle: hold the last torque
         elif active:
+            if self._hand_mode is HandMode.GUIDE:
+                # The further the COM is off, the more its corrections may swing the wheels' loads.
+                off = math.sqrt(self._last_com_error @ self._last_com_error) - LEAD_SWING_FREE_M
+                self.controller.max_load_swing = LEAD_LOAD_SWING + LEAD_SWING_PER_M * max(0.0, off)
             out = self.controller.compute()
         else:
             out = self._hold_base(fb)
@@ -489,6 +528,8 @@ class ControlCore:
         if "hand" in levels:
             self._last_hand_error = levels["hand"]
         com_error = levels.get("com", _NO_COM)
+        if "com" in levels:
+            self._last_com_error = com_error
         return TickReport(
             time_s=fb.time_s,
             q=est.q,

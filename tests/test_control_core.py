@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from control_core.core import FAULT_HOLD_S, GOAL_JUMP_SPEED, GOAL_SPEED, ControlCore
+from control_core.core import FAULT_HOLD_S, GOAL_JUMP_SPEED, GOAL_SPEED, LEAD_COM_GAINS, ControlCore
 from control_core.errors import ConfigError
 from control_core.intent import HandMode, IntentBox
 from control_core.linalg import all_finite
@@ -93,7 +93,8 @@ def test_gain_and_goal_changes_take_effect_without_a_torque_jump(standing):
     after = [step(core, backend) for _ in range(300)]
     jumps = np.abs(np.diff([reports[-1].tau] + [r.tau for r in after], axis=0)).max()
     assert jumps < 4 * noise + 0.5, (jumps, noise)
-    assert core.com.gains.kp == pytest.approx(60.0, rel=0.01), "gains reach their new values"
+    # Led by the hand (guide mode), the COM task runs the intent's gains scaled by LEAD_COM_GAINS.
+    assert core.com.gains.kp == pytest.approx(60.0 * LEAD_COM_GAINS[0], rel=0.01), "gains reach their new values"
     # The hand goal moves toward its target at the goal speed, not at once.
     assert np.linalg.norm(core.guide.goal - start_goal) == pytest.approx(GOAL_SPEED * 0.3, rel=1e-6)
 

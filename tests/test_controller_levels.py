@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+import pytest
 
 from control_core.tasks import BaseTask, Gains
 from tests.control_fixtures import Stack, bent_state
@@ -33,6 +34,22 @@ def test_support_guard_keeps_every_wheel_loaded(controller_model):
     acc = state.jacobian @ qddot + state.drift
     ref = guarded.levels[0].reference
     assert np.allclose(acc, guarded.support_scale * ref, atol=1e-6)
+
+
+def test_load_swing_limit_bounds_what_the_references_take_off_a_wheel(controller_model):
+    """With max_load_swing set, no wheel's predicted load falls more than that below its load under the
+    hold torque (the references scaled as the guard scales them), and the limit binds where it must."""
+    s = Stack(controller_model)
+    s.set_state(on_slope(controller_model), np.zeros(12))
+    full = s.ctrl.compute().tau_unsaturated
+    s.ctrl.min_normal_force = -1e9  # the swing limit alone
+    s.ctrl.max_load_swing = 20.0
+    guarded = s.ctrl.compute()
+    scale = guarded.support_scale
+    assert 0.0 < scale < 1.0  # the COM correction on the slope swings the loads by more
+    hold = (guarded.tau_unsaturated - scale * full) / (1.0 - scale)  # tau = hold + scale (full - hold)
+    taken = s.ctrl.normal_forces(hold) - s.ctrl.normal_forces(guarded.tau_unsaturated)
+    assert taken.max() == pytest.approx(20.0, abs=1e-6)  # binding on the wheel it protects, no more
 
 
 def test_yielding_base_level_leaves_higher_tasks_exact_and_holds_at_zero_reference(controller_model):
