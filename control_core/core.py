@@ -190,6 +190,7 @@ class ControlCore:
         self._tilt_weight = 1.0 - math.exp(-2.0 * math.pi * TILT_CUTOFF_HZ * dt)
         self._tilt = np.zeros(2)
         self._glide = 1.0 - math.exp(-dt / GAIN_TAU_S)  # first-order weight a tick, gains and goal rates
+        self._settled_gains: tuple | None = None  # the targets every gain has reached (_glide_gains)
         self._stopped = False
         self._ramp = 0.0  # 0..1, the upper body's torque ramp
         self._invalid_s = 0.0
@@ -362,28 +363,37 @@ class ControlCore:
         return self.dyn.base_rotation().T @ np.array([h0 * x - h1 * y, h1 * x + h0 * y, z])
 
     def _glide_gains(self, intent: Intent) -> None:
-        alpha = self._glide
-        com = intent.com_gains
-        if self._hand_mode is HandMode.GUIDE:  # led by the hand: a stiffer, less damped COM (LEAD_COM_GAINS)
-            com = Gains(LEAD_COM_GAINS[0] * com.kp, LEAD_COM_GAINS[1] * com.kv)
-        for t, target in (
-            (self.com, com),
-            (self.guide, intent.hand_gains),
-            (self.world_hand, intent.hand_gains),
-            (self.posture, intent.posture_gains),
-            (self.heading, intent.heading_gains),
-        ):
-            t.gains = _glided(t.gains, target.kp, target.kv, alpha)
-        base = self.base
-        # A base led by the hand damps its translation toward the lead's velocity goal at least LEAD_DAMPING.
-        damping = max(intent.base_damping, LEAD_DAMPING) if self._hand_mode is HandMode.GUIDE else intent.base_damping
-        base.gains = _glided(base.gains, PARK_KP if self._parked else 0.0, damping, alpha)
-        # In goal mode the heading task holds the heading; the base level (last) only damps it.
-        if self._hand_mode is HandMode.GUIDE:
-            kp, kv = intent.heading_gains.kp, intent.heading_gains.kv
-        else:
-            kp, kv = 0.0, intent.base_damping
-        base.heading_gains = _glided(base.heading_gains, kp, kv, alpha)
+        guide = self._hand_mode is HandMode.GUIDE
+        # Once every gain sits on its target, nothing moves until the targets do: skip the glide.
+        key = (intent.com_gains, intent.hand_gains, intent.posture_gains, intent.heading_gains)
+        key += (intent.base_damping, self._parked, guide)
+        if key != self._settled_gains:
+            com, heading = intent.com_gains, intent.heading_gains
+            if guide:  # led by the hand: a stiffer, less damped COM (LEAD_COM_GAINS)
+                com = (LEAD_COM_GAINS[0] * com.kp, LEAD_COM_GAINS[1] * com.kv)
+            else:
+                com = (com.kp, com.kv)
+            # A base led by the hand damps its translation toward the lead's velocity goal at least
+            # LEAD_DAMPING. In goal mode the heading task holds the heading; the base level (last) only damps it.
+            damping = max(intent.base_damping, LEAD_DAMPING) if guide else intent.base_damping
+            base_heading = (heading.kp, heading.kv) if guide else (0.0, intent.base_damping)
+            hand, posture = intent.hand_gains, intent.posture_gains
+            settled = True
+            for owner, name, (kp, kv) in (
+                (self.com, "gains", com),
+                (self.guide, "gains", (hand.kp, hand.kv)),
+                (self.world_hand, "gains", (hand.kp, hand.kv)),
+                (self.posture, "gains", (posture.kp, posture.kv)),
+                (self.heading, "gains", (heading.kp, heading.kv)),
+                (self.base, "gains", (PARK_KP if self._parked else 0.0, damping)),
+                (self.base, "heading_gains", base_heading),
+            ):
+                gains = getattr(owner, name)
+                glided = _glided(gains, kp, kv, self._glide)
+                if glided is not gains:
+                    setattr(owner, name, glided)
+                    settled = False
+            self._settled_gains = key if settled else None
         if intent.posture_mode is not self.controller.posture_mode:
             self.controller.posture_mode = intent.posture_mode
             self._start_crossfade()

@@ -109,13 +109,15 @@ class Task(ABC):
 
         In Python floats: at 2 to 9 entries, numpy's seven calls cost more than the arithmetic (a NaN
         anywhere stays NaN, which the controller's guard catches)."""
+        return self._pd(state.x.tolist(), xdot.tolist())
+
+    def _pd(self, x: list[float], rate: list[float]) -> np.ndarray:
+        """reference()'s law on x and xdot as floats (dim each)."""
         kp, kv, limit = self.gains.kp, self.gains.kv, self.max_error
         return np.array(
             [
-                -kp * min(max(x - g, -limit), limit) - kv * (r - gv)
-                for x, g, r, gv in zip(
-                    state.x.tolist(), self.goal.tolist(), xdot.tolist(), self.goal_velocity.tolist(), strict=True
-                )
+                -kp * min(max(xi - g, -limit), limit) - kv * (r - gv)
+                for xi, g, r, gv in zip(x, self.goal.tolist(), rate, self.goal_velocity.tolist(), strict=True)
             ]
         )
 
@@ -152,7 +154,10 @@ class ComTask(Task):
         self.tilt_rate = np.zeros(2)
 
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
-        return super().reference(state, xdot + state.jacobian[:, 3:5] @ self.tilt_rate)
+        (j03, j04), (j13, j14) = state.jacobian[:, 3:5].tolist()  # the base's roll and pitch columns
+        t0, t1 = self.tilt_rate.tolist()
+        r0, r1 = xdot.tolist()
+        return self._pd(state.x.tolist(), [r0 + j03 * t0 + j04 * t1, r1 + j13 * t0 + j14 * t1])
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
         return TaskState(*dyn.task_state(_dynamics.TASK_COM, self.dim))
