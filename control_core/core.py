@@ -24,7 +24,12 @@ operator's Intent into drive commands without jumps:
 - while the law drives a free base in guide mode, the operator's force on the
   hand is estimated (control_core.hand_force) and put into the model of the tick;
 - the COM task's damping sees the terrain's tilt rate (ComTask.tilt_rate,
-  TILT_CUTOFF_HZ, TILT_LOAD_N).
+  TILT_CUTOFF_HZ, TILT_LOAD_N), held back as much as the support guard holds
+  the references;
+- led by the hand (guide mode), the base drives toward the pull (LEAD_ADMITTANCE,
+  LEAD_DAMPING), the hand rests at a level offset, the support guard limits what
+  the references take off a wheel's load (LEAD_LOAD_SWING) and the COM task runs
+  the operator's gains scaled by LEAD_COM_GAINS.
 """
 
 from __future__ import annotations
