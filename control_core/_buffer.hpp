@@ -124,25 +124,60 @@ class Block {
   std::map<std::string, Slot> slots_;
 };
 
-// The `layout` getter and the buffer export of a Python object whose `impl` (nullptr until __init__
-// has run) holds a Block named `block`: one definition for every kernel type.
+// What every kernel type shares, for a Python object with an `impl` pointer (nullptr until __init__ has
+// run) to a struct holding a Block named `block`: one definition each instead of one per type.
+
+// The object's impl, or nullptr with a RuntimeError naming the type.
 template <typename Object>
-PyObject* block_layout(Object* self, void*) {
-  if (self->impl == nullptr) {
-    PyErr_Format(PyExc_RuntimeError, "%s was not initialised", Py_TYPE(self)->tp_name);
-    return nullptr;
-  }
-  return self->impl->block.layout();
+auto impl_of(Object* self) -> decltype(self->impl) {
+  if (self->impl == nullptr) PyErr_Format(PyExc_RuntimeError, "%s was not initialised", Py_TYPE(self)->tp_name);
+  return self->impl;
 }
 
 template <typename Object>
+void dealloc(Object* self) {
+  delete self->impl;
+  Py_TYPE(self)->tp_free(reinterpret_cast<PyObject*>(self));
+}
+
+template <typename Object>
+PyObject* block_layout(Object* self, void*) {
+  auto* impl = impl_of(self);
+  return impl == nullptr ? nullptr : impl->block.layout();
+}
+
+// The block, read-only: Python reads it through numpy views (control_core.kernel_views).
+template <typename Object>
 int block_getbuffer(Object* self, Py_buffer* view, int flags) {
-  if (self->impl == nullptr) {
-    PyErr_Format(PyExc_RuntimeError, "%s was not initialised", Py_TYPE(self)->tp_name);
+  auto* impl = impl_of(self);
+  if (impl == nullptr) {
     view->obj = nullptr;
     return -1;
   }
-  return self->impl->block.export_to(reinterpret_cast<PyObject*>(self), view, flags);
+  return impl->block.export_to(reinterpret_cast<PyObject*>(self), view, flags);
+}
+
+template <typename Object>
+PyBufferProcs block_buffer = {reinterpret_cast<getbufferproc>(block_getbuffer<Object>), nullptr};
+
+template <typename Object>
+PyGetSetDef block_getset[] = {
+    {"layout", reinterpret_cast<getter>(block_layout<Object>), nullptr,
+     "{name: (offset, rows, cols)}: where each output lies in the block of doubles", nullptr},
+    {nullptr, nullptr, nullptr, nullptr, nullptr}};
+
+// A module holding `type` under `name` (the type readied first), or nullptr with the Python error set.
+inline PyObject* module_with_type(PyModuleDef* def, PyTypeObject* type, const char* name) {
+  if (PyType_Ready(type) < 0) return nullptr;
+  PyObject* m = PyModule_Create(def);
+  if (m == nullptr) return nullptr;
+  Py_INCREF(type);
+  if (PyModule_AddObject(m, name, reinterpret_cast<PyObject*>(type)) < 0) {
+    Py_DECREF(type);
+    Py_DECREF(m);
+    return nullptr;
+  }
+  return m;
 }
 
 }  // namespace control_core

@@ -78,20 +78,10 @@ int reduction_init(ReductionObject* self, PyObject* args, PyObject* kwargs) {
   return 0;
 }
 
-void reduction_dealloc(ReductionObject* self) {
-  delete self->impl;
-  Py_TYPE(self)->tp_free(reinterpret_cast<PyObject*>(self));
-}
-
-Impl* checked(ReductionObject* self) {
-  if (self->impl == nullptr) PyErr_SetString(PyExc_RuntimeError, "Reduction was not initialised");
-  return self->impl;
-}
-
 PyObject* reduction_update(ReductionObject* self, PyObject* args) {
   PyObject *m_obj, *b_obj, *g_obj, *f_obj;
   if (!PyArg_ParseTuple(args, "OOOO", &m_obj, &b_obj, &g_obj, &f_obj)) return nullptr;
-  Impl* w = checked(self);
+  Impl* w = control_core::impl_of(self);
   if (w == nullptr) return nullptr;
   const int nv = w->nv, n = w->n;
   Buffer mass, bias, unbar, free;
@@ -139,7 +129,7 @@ PyObject* reduction_update(ReductionObject* self, PyObject* args) {
 PyObject* reduction_set_external(ReductionObject* self, PyObject* args) {
   PyObject* f_obj;
   if (!PyArg_ParseTuple(args, "O", &f_obj)) return nullptr;
-  Impl* w = checked(self);
+  Impl* w = control_core::impl_of(self);
   if (w == nullptr) return nullptr;
   const int nv = w->nv, n = w->n;
   Buffer force;
@@ -158,7 +148,7 @@ PyObject* reduction_set_external(ReductionObject* self, PyObject* args) {
 PyObject* reduction_normal_forces(ReductionObject* self, PyObject* args) {
   PyObject *r_obj, *a_obj, *t_obj, *o_obj;
   if (!PyArg_ParseTuple(args, "OOOO", &r_obj, &a_obj, &t_obj, &o_obj)) return nullptr;
-  Impl* w = checked(self);
+  Impl* w = control_core::impl_of(self);
   if (w == nullptr) return nullptr;
   const int nv = w->nv, n = w->n;
   Buffer rows, act, tau, out;
@@ -222,9 +212,6 @@ PyObject* residual_force(PyObject*, PyObject* args) {
   Py_RETURN_TRUE;
 }
 
-// The block, read-only: Python reads it through numpy views (control_core.kernel_views).
-PyBufferProcs reduction_buffer = {reinterpret_cast<getbufferproc>(control_core::block_getbuffer<ReductionObject>), nullptr};
-
 PyMethodDef reduction_methods[] = {
     {"update", reinterpret_cast<PyCFunction>(reduction_update), METH_VARARGS,
      "update(mass (nv, nv), bias (nv,), unbar (nv, n), free (n,)): M_r, phi*, G^T (b + g), w"},
@@ -233,11 +220,6 @@ PyMethodDef reduction_methods[] = {
     {"normal_forces", reinterpret_cast<PyCFunction>(reduction_normal_forces), METH_VARARGS,
      "normal_forces(normal_rows (3, nv), normal_act (3, n), torques (n, k), out (3, k)): wheel loads, N"},
     {nullptr, nullptr, 0, nullptr}};
-
-PyGetSetDef reduction_getset[] = {
-    {"layout", reinterpret_cast<getter>(control_core::block_layout<ReductionObject>), nullptr,
-     "{name: (offset, rows, cols)}: where each output lies in the block of doubles", nullptr},
-    {nullptr, nullptr, nullptr, nullptr, nullptr}};
 
 PyTypeObject ReductionType = {PyVarObject_HEAD_INIT(nullptr, 0)};
 
@@ -258,18 +240,9 @@ PyMODINIT_FUNC PyInit__constraints() {
   ReductionType.tp_doc = "Reduction(nv, n): the constrained actuated dynamics (control_core.constraints)";
   ReductionType.tp_new = PyType_GenericNew;
   ReductionType.tp_init = reinterpret_cast<initproc>(reduction_init);
-  ReductionType.tp_dealloc = reinterpret_cast<destructor>(reduction_dealloc);
+  ReductionType.tp_dealloc = reinterpret_cast<destructor>(control_core::dealloc<ReductionObject>);
   ReductionType.tp_methods = reduction_methods;
-  ReductionType.tp_getset = reduction_getset;
-  ReductionType.tp_as_buffer = &reduction_buffer;
-  if (PyType_Ready(&ReductionType) < 0) return nullptr;
-  PyObject* m = PyModule_Create(&module_def);
-  if (m == nullptr) return nullptr;
-  Py_INCREF(&ReductionType);
-  if (PyModule_AddObject(m, "Reduction", reinterpret_cast<PyObject*>(&ReductionType)) < 0) {
-    Py_DECREF(&ReductionType);
-    Py_DECREF(m);
-    return nullptr;
-  }
-  return m;
+  ReductionType.tp_getset = control_core::block_getset<ReductionObject>;
+  ReductionType.tp_as_buffer = &control_core::block_buffer<ReductionObject>;
+  return control_core::module_with_type(&module_def, &ReductionType, "Reduction");
 }

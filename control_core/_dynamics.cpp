@@ -141,8 +141,9 @@ void build_layout(Impl& w) {
   w.com_velocity = w.add("com_velocity", 3, 1);
   w.com_drift = w.add("com_drift", 3, 1);
   w.com_jacobian = w.add("com_jacobian", 3, nv);
-  // The base in floats: rotation (9), position, velocity, angular velocity, drift w x v (3 each).
-  w.base = w.add("base", 21, 1);
+  // The base's motion, world axes: its origin's velocity, its angular velocity and the drift w x v (3
+  // each); its rotation and position are the tracked frame kBaseFrame's.
+  w.base = w.add("base_motion", 9, 1);
   // The heading: h (2), psi_dot, psi_ddot at zero joint acceleration, J_psi's angular columns (3).
   w.heading = w.add("heading", 7, 1);
   for (size_t k = 0; k < w.frames.size(); ++k) {
@@ -164,8 +165,6 @@ void write_positions(Impl& w) {
     RowMapMut(w.at(w.rotation[k]), 3, 3) = placement.rotation();
   }
   Eigen::Map<Eigen::Vector3d>(w.at(w.com)) = d.com[0];
-  std::copy_n(w.at(w.rotation[kBaseFrame]), 9, w.at(w.base));
-  std::copy_n(w.at(w.position[kBaseFrame]), 3, w.at(w.base) + 9);
 }
 
 // The base's motion (Pinocchio's free-flyer velocity is the twist in base axes; with no parent joint its
@@ -174,17 +173,17 @@ void write_positions(Impl& w) {
 // r0_dot = w x r0, psi_dot = g . w, g = (-c a, -c b, rho^2) / rho^2, rho^2 = a^2 + b^2; the drift is
 // psi_ddot = g_dot . w at zero joint acceleration, and J_psi = g^T R on the free flyer's angular columns.
 void write_base_motion(Impl& w) {
-  const double* r = w.at(w.base);
+  const double* r = w.at(w.rotation[kBaseFrame]);
   double* out = w.at(w.base);
   const double* v = w.v.data();
   for (int i = 0; i < 3; ++i) {
-    out[12 + i] = r[3 * i] * v[0] + r[3 * i + 1] * v[1] + r[3 * i + 2] * v[2];
-    out[15 + i] = r[3 * i] * v[3] + r[3 * i + 1] * v[4] + r[3 * i + 2] * v[5];
+    out[i] = r[3 * i] * v[0] + r[3 * i + 1] * v[1] + r[3 * i + 2] * v[2];
+    out[3 + i] = r[3 * i] * v[3] + r[3 * i + 1] * v[4] + r[3 * i + 2] * v[5];
   }
-  const double vx = out[12], vy = out[13], vz = out[14], wx = out[15], wy = out[16], wz = out[17];
-  out[18] = wy * vz - wz * vy;
-  out[19] = wz * vx - wx * vz;
-  out[20] = wx * vy - wy * vx;
+  const double vx = out[0], vy = out[1], vz = out[2], wx = out[3], wy = out[4], wz = out[5];
+  out[6] = wy * vz - wz * vy;
+  out[7] = wz * vx - wx * vz;
+  out[8] = wx * vy - wy * vx;
   const double a = r[0], r01 = r[1], r02 = r[2], b = r[3], r11 = r[4], r12 = r[5], c = r[6], r21 = r[7],
                r22 = r[8];
   const double da = wy * c - wz * b, db = wz * a - wx * c, dc = wx * b - wy * a;  // w x r0
@@ -236,8 +235,8 @@ void update_all(Impl& w) {
 // The tasks' kinematics (control_core.tasks states each one's algebra): J (dim, nv) row-major, x, drift.
 void com_task(Impl& w, double* jac, double* x, double* drift) {
   const int nv = w.model.nv;
-  const double* b = w.at(w.base);
-  const double *r = b, *p = b + 9, *bv = b + 12, *om = b + 15, *bd = b + 18;
+  const double *r = w.at(w.rotation[kBaseFrame]), *p = w.at(w.position[kBaseFrame]);
+  const double *bv = w.at(w.base), *om = bv + 3, *bd = bv + 6;
   const double wx = om[0], wy = om[1], wz = om[2];
   const double* s = w.at(w.position[kSupportFrame]);
   const double rx = s[0] - p[0], ry = s[1] - p[1], rz = s[2] - p[2];
@@ -278,8 +277,8 @@ void com_task(Impl& w, double* jac, double* x, double* drift) {
 
 void hand_guide_task(Impl& w, double* jac, double* x, double* drift) {
   const int nv = w.model.nv;
-  const double* b = w.at(w.base);
-  const double *r = b, *p = b + 9, *bv = b + 12, *om = b + 15, *bd = b + 18;
+  const double *r = w.at(w.rotation[kBaseFrame]), *p = w.at(w.position[kBaseFrame]);
+  const double *bv = w.at(w.base), *om = bv + 3, *bd = bv + 6;
   const double wx = om[0], wy = om[1], wz = om[2];
   const double *hp = w.at(w.position[kHandFrame]), *hv = w.at(w.velocity[kHandFrame]),
                *ha = w.at(w.drift[kHandFrame]);
@@ -323,13 +322,13 @@ void heading_task(Impl& w, double* jac, double* x, double* drift) {
 
 void base_task(Impl& w, double* jac, double* x, double* drift) {
   const int nv = w.model.nv;
-  const double* b = w.at(w.base);
+  const double *r = w.at(w.rotation[kBaseFrame]), *p = w.at(w.position[kBaseFrame]), *bd = w.at(w.base) + 6;
   for (int i = 0; i < 2; ++i) {  // the origin's world x, y velocity is R v_local
     double* row = jac + i * nv;
-    x[i] = b[9 + i];
+    x[i] = p[i];
     std::fill_n(row, nv, 0.0);
-    std::copy_n(b + 3 * i, 3, row);
-    drift[i] = b[18 + i];
+    std::copy_n(r + 3 * i, 3, row);
+    drift[i] = bd[i];
   }
   heading_task(w, jac + 2 * nv, x + 2, drift + 2);
 }
@@ -368,16 +367,6 @@ int workspace_init(WorkspaceObject* self, PyObject* args, PyObject* kwargs) {
   return 0;
 }
 
-void workspace_dealloc(WorkspaceObject* self) {
-  delete self->impl;
-  Py_TYPE(self)->tp_free(reinterpret_cast<PyObject*>(self));
-}
-
-Impl* checked(WorkspaceObject* self) {
-  if (self->impl == nullptr) PyErr_SetString(PyExc_RuntimeError, "Workspace was not initialised");
-  return self->impl;
-}
-
 bool read_q(Impl& w, PyObject* q_obj) {
   Buffer q;
   if (!q.get(q_obj, "q", w.model.nq, 1, false)) return false;
@@ -388,7 +377,7 @@ bool read_q(Impl& w, PyObject* q_obj) {
 PyObject* workspace_update(WorkspaceObject* self, PyObject* args) {
   PyObject *q_obj, *v_obj;
   if (!PyArg_ParseTuple(args, "OO", &q_obj, &v_obj)) return nullptr;
-  Impl* w = checked(self);
+  Impl* w = control_core::impl_of(self);
   if (w == nullptr || !read_q(*w, q_obj)) return nullptr;
   Buffer v;
   if (!v.get(v_obj, "v", w->model.nv, 1, false)) return nullptr;
@@ -400,7 +389,7 @@ PyObject* workspace_update(WorkspaceObject* self, PyObject* args) {
 PyObject* workspace_update_positions(WorkspaceObject* self, PyObject* args) {
   PyObject* q_obj;
   if (!PyArg_ParseTuple(args, "O", &q_obj)) return nullptr;
-  Impl* w = checked(self);
+  Impl* w = control_core::impl_of(self);
   if (w == nullptr || !read_q(*w, q_obj)) return nullptr;
   pin::centerOfMass(w->model, *w->data, w->q, false);  // the forward kinematics, then the COM
   pin::updateFramePlacements(w->model, *w->data);
@@ -412,7 +401,7 @@ PyObject* workspace_task(WorkspaceObject* self, PyObject* args) {
   int kind;
   PyObject* out_obj;
   if (!PyArg_ParseTuple(args, "iO", &kind, &out_obj)) return nullptr;
-  Impl* w = checked(self);
+  Impl* w = control_core::impl_of(self);
   if (w == nullptr) return nullptr;
   if (kind < kCom || kind > kHeading) {
     PyErr_Format(PyExc_ValueError, "task kind %d: must be in [%d, %d]", kind, kCom, kHeading);
@@ -432,9 +421,6 @@ PyObject* workspace_task(WorkspaceObject* self, PyObject* args) {
   Py_RETURN_NONE;
 }
 
-// The block, read-only: Python reads it through numpy views (control_core.kernel_views).
-PyBufferProcs workspace_buffer = {reinterpret_cast<getbufferproc>(control_core::block_getbuffer<WorkspaceObject>), nullptr};
-
 PyMethodDef workspace_methods[] = {
     {"update", reinterpret_cast<PyCFunction>(workspace_update), METH_VARARGS,
      "update(q (nq,), v (nv,)): every term of the tick"},
@@ -443,11 +429,6 @@ PyMethodDef workspace_methods[] = {
     {"task", reinterpret_cast<PyCFunction>(workspace_task), METH_VARARGS,
      "task(kind, out (dim (nv + 2),)): a task's J (dim, nv), x (dim,) and Jdot v (dim,) (kinds: TASK_COM, ...)"},
     {nullptr, nullptr, 0, nullptr}};
-
-PyGetSetDef workspace_getset[] = {
-    {"layout", reinterpret_cast<getter>(control_core::block_layout<WorkspaceObject>), nullptr,
-     "{name: (offset, rows, cols)}: where each output lies in the block of doubles", nullptr},
-    {nullptr, nullptr, nullptr, nullptr, nullptr}};
 
 PyTypeObject WorkspaceType = {PyVarObject_HEAD_INIT(nullptr, 0)};
 
@@ -464,12 +445,11 @@ PyMODINIT_FUNC PyInit__dynamics() {
       "Workspace(joints, frames, gravity, armature): Pinocchio's per-tick terms (control_core.dynamics)";
   WorkspaceType.tp_new = PyType_GenericNew;
   WorkspaceType.tp_init = reinterpret_cast<initproc>(workspace_init);
-  WorkspaceType.tp_dealloc = reinterpret_cast<destructor>(workspace_dealloc);
+  WorkspaceType.tp_dealloc = reinterpret_cast<destructor>(control_core::dealloc<WorkspaceObject>);
   WorkspaceType.tp_methods = workspace_methods;
-  WorkspaceType.tp_getset = workspace_getset;
-  WorkspaceType.tp_as_buffer = &workspace_buffer;
-  if (PyType_Ready(&WorkspaceType) < 0) return nullptr;
-  PyObject* m = PyModule_Create(&module_def);
+  WorkspaceType.tp_getset = control_core::block_getset<WorkspaceObject>;
+  WorkspaceType.tp_as_buffer = &control_core::block_buffer<WorkspaceObject>;
+  PyObject* m = control_core::module_with_type(&module_def, &WorkspaceType, "Workspace");
   if (m == nullptr) return nullptr;
   const std::pair<const char*, int> constants[] = {
       {"FREE_FLYER", kFreeFlyer}, {"RX", kRX},           {"RY", kRY},
@@ -481,12 +461,6 @@ PyMODINIT_FUNC PyInit__dynamics() {
       Py_DECREF(m);
       return nullptr;
     }
-  }
-  Py_INCREF(&WorkspaceType);
-  if (PyModule_AddObject(m, "Workspace", reinterpret_cast<PyObject*>(&WorkspaceType)) < 0) {
-    Py_DECREF(&WorkspaceType);
-    Py_DECREF(m);
-    return nullptr;
   }
   return m;
 }

@@ -414,14 +414,5 @@ PyMODINIT_FUNC PyInit__hierarchy() {
   HierarchyType.tp_new = PyType_GenericNew;
   HierarchyType.tp_init = reinterpret_cast<initproc>(hierarchy_init);
   HierarchyType.tp_methods = hierarchy_methods;
-  if (PyType_Ready(&HierarchyType) < 0) return nullptr;
-  PyObject* m = PyModule_Create(&module_def);
-  if (m == nullptr) return nullptr;
-  Py_INCREF(&HierarchyType);
-  if (PyModule_AddObject(m, "Hierarchy", reinterpret_cast<PyObject*>(&HierarchyType)) < 0) {
-    Py_DECREF(&HierarchyType);
-    Py_DECREF(m);
-    return nullptr;
-  }
-  return m;
+  return control_core::module_with_type(&module_def, &HierarchyType, "Hierarchy");
 }

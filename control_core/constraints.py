@@ -70,7 +70,6 @@ class _LockState(NamedTuple):
     jacobian: np.ndarray  # J_c (rows, nv)
     drift: np.ndarray  # Jdot_c qdot (rows,): zero
     unbar: np.ndarray  # G = UNbar_c (nv, 12)
-    free: np.ndarray  # the actuated indices that move (12 or 9)
     free_mask: np.ndarray  # (12,) 1.0 where the actuated coordinate moves, 0.0 where braked
     normal_rows: np.ndarray  # rows [2, 4, 6] of (J_c J_c^T)^-1 J_c (3, nv): constraint forces from residuals
     normal_act: np.ndarray  # their actuated columns (3, 12): how torques enter those forces directly
@@ -125,7 +124,7 @@ class ConstrainedDynamics:
         mask = np.zeros(self.n_act)
         mask[free] = 1.0
         left_act = np.ascontiguousarray(left[:, self._actuated_v])  # the kernel reads C-contiguous arrays
-        state = _LockState(jc, np.zeros(len(jc)), unbar, free, mask, left, left_act)
+        state = _LockState(jc, np.zeros(len(jc)), unbar, mask, left, left_act)
         for array in state:
             array.setflags(write=False)
         return state

@@ -191,7 +191,6 @@ class ControlCore:
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
         )
-        self.controller.max_load_swing = LEAD_LOAD_SWING if self._hand_mode is HandMode.GUIDE else None
         self._tilt_weight = 1.0 - math.exp(-2.0 * math.pi * TILT_CUTOFF_HZ * dt)
         self._tilt = np.zeros(2)
         self._glide = 1.0 - math.exp(-dt / GAIN_TAU_S)  # first-order weight a tick, gains and goal rates
@@ -247,11 +246,6 @@ class ControlCore:
         """The controller's levels for the current stage and hand mode, and whether the base level holds
         its heading: while the arm is shaped and in guide mode (goal mode holds it in its own level)."""
         self.controller.tasks = self._tasks()
-        # Led by the hand, the COM task's corrections may not swing a wheel's load by more than
-        # LEAD_LOAD_SWING (seen: the torso's lean after the ramp's foot took 130 N off a rear wheel, which
-        # the rollers' ripple then lifted). In goal mode the base follows the goal through the posture, the
-        # lowest level, and a guard that often held it back made it lag the goal (slope-goal: COM 47 mm).
-        self.controller.max_load_swing = LEAD_LOAD_SWING if self._hand_mode is HandMode.GUIDE else None
         self.base.hold_heading(self._shaping_s is not None or self._hand_mode is HandMode.GUIDE)
 
     # -- intent to task settings ----------------------------------------------
@@ -471,10 +465,16 @@ class ControlCore:
         if not self._feedback_ok:
             out = self.controller.held()  # a malformed cycle: hold the last torque
         elif active:
+            # Led by the hand, the COM task's corrections may not swing a wheel's load by more than
+            # LEAD_LOAD_SWING, the more the further the COM is off (seen: the torso's lean after the ramp's
+            # foot took 130 N off a rear wheel, which the rollers' ripple then lifted). In goal mode the base
+            # follows the goal through the posture, the lowest level, and a guard that often held it back
+            # made it lag the goal (slope-goal: COM 47 mm).
+            swing = None
             if self._hand_mode is HandMode.GUIDE:
-                # The further the COM is off, the more its corrections may swing the wheels' loads.
                 off = math.sqrt(self._last_com_error @ self._last_com_error) - LEAD_SWING_FREE_M
-                self.controller.max_load_swing = LEAD_LOAD_SWING + LEAD_SWING_PER_M * max(0.0, off)
+                swing = LEAD_LOAD_SWING + LEAD_SWING_PER_M * max(0.0, off)
+            self.controller.max_load_swing = swing
             out = self.controller.compute()
         else:
             out = self._hold_base(fb)

@@ -78,7 +78,7 @@ class RobotDynamics:
         self.mass, self.bias = views["mass"], views["bias"]
         self._com, self._com_velocity, self._com_drift = views["com"], views["com_velocity"], views["com_drift"]
         self._com_jacobian = views["com_jacobian"]
-        self._base_velocity = views["base"][12:15]  # the block's base row: R, p, v, w, w x v (3 each)
+        self._base_velocity = views["base_motion"][:3]  # then its angular velocity and drift (3 each)
         # Per tracked frame: position (3,), rotation (3, 3), jacobian (6, nv), velocity and drift as
         # (linear (3,), angular (3,)).
         self._frames = {
