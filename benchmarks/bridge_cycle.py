@@ -2,10 +2,12 @@
 
 Master and stand-in on the `sim` topology (python-can virtual buses, in this
 process) with the control step in the loop, the robot standing enabled on the
-flat. Prints, paced at the topology's 1 kHz: CPU use, SYNC-to-last-feedback
-latency (p50, p99), incomplete cycles and missed deadlines; unpaced: the highest
-closed-loop rate reached and where a cycle's time goes; with --scenario, the
-unpaced realtime factor of slope-guide through the bridge.
+flat; the stand-in served by its own thread, then by the master while it waits
+for feedback (StandIn.lockstep, as the scenarios run it). Prints, paced at the
+topology's 1 kHz: CPU use, SYNC-to-last-feedback latency (p50, p99), incomplete
+cycles and missed deadlines; unpaced: the highest closed-loop rate reached and
+where a cycle's time goes; with --scenario, the unpaced realtime factor of
+slope-guide through the bridge.
 """
 
 from __future__ import annotations
@@ -24,11 +26,13 @@ from hw_bridge.topology import load_topology
 from models.controller_model import build_controller_model
 
 
-def run(seconds: float, paced: bool, cm) -> None:
+def run(seconds: float, paced: bool, lockstep: bool, cm) -> None:
     topo = load_topology("sim")
     world = world_for(topo, "flat")
     with StandIn(topo, world) as standin, CanMaster(topo) as master:
         master.enable(Group.ALL)
+        if lockstep:
+            master.idle = standin.lockstep()
         box = IntentBox()
         box.update(upper_body_enabled=True, base_enabled=True)
         core = ControlCore(cm, topo.period_s, box, world.data.qpos[0:3].copy())
@@ -46,7 +50,9 @@ def run(seconds: float, paced: bool, cm) -> None:
         latency = after.latency_s[-ticks:] * 1e6
         cycles = after.cycles - before.cycles
         incomplete = after.incomplete - before.incomplete
-        label = "paced at 1 kHz" if paced else "unpaced"
+        label = ("paced at 1 kHz" if paced else "unpaced") + (
+            ", stand-in served by the master" if lockstep else ", stand-in on its thread"
+        )
         print(f"{label}: {ticks} ticks in {wall:.2f} s")
         print(f"  CPU use (all threads):               {100 * cpu / wall:.0f} % of one core")
         p50, p99 = np.percentile(latency, [50, 99])
@@ -69,8 +75,9 @@ def main() -> None:
     parser.add_argument("--scenario", action="store_true", help="also run slope-guide unpaced through the bridge")
     args = parser.parse_args()
     cm = build_controller_model()
-    run(args.seconds, True, cm)
-    run(args.seconds, False, cm)
+    for lockstep in (False, True):
+        run(args.seconds, True, lockstep, cm)
+        run(args.seconds, False, lockstep, cm)
     if args.scenario:
         from workstation.scenarios import run_scenario
 

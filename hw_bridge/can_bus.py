@@ -9,7 +9,7 @@ plain Network subscriptions, called on the Network's notifier thread.
 
 A side that wants the cycle's frames on its own thread (the master: no thread
 hand-offs in the 1 kHz path) calls `take_over()` once its notifier is no longer
-needed, then `receive()`: every frame still goes through canopen's dispatch, so
+needed, then `receive()`: every frame still goes to the Network's subscribers, so
 EMCY, SDO and heartbeat handling go on, now on the caller's thread.
 
 `TrafficCounter` watches everything the link receives: frames whose COB-ID no
@@ -19,6 +19,7 @@ malformed frames (wrong length) themselves.
 
 from __future__ import annotations
 
+import logging
 import queue
 import socket
 import threading
@@ -28,11 +29,13 @@ from dataclasses import dataclass
 
 import can
 import canopen
-from can.interfaces.virtual import VirtualBus
+from can.interfaces.virtual import VirtualBus, channels_lock
 
 from hw_bridge.errors import BridgeError
 from hw_bridge.pdo import SYNC_COB_ID
 from hw_bridge.topology import BusSpec
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -74,16 +77,38 @@ class TrafficCounter(can.Listener):
 
 
 class CopyingVirtualBus(VirtualBus):
-    """python-can's virtual bus, with a field-wise copy of each frame in place of its deep copy.
+    """python-can's virtual bus, with a field-wise copy of each frame in place of its deep copy,
+    and a C queue in place of its Python one.
 
     VirtualBus.send deep-copies a frame once per other bus on the channel (copy.deepcopy through
     Message.__deepcopy__: ~15 us here, the largest single cost of a simulated cycle's ~40 frames).
     A frame's fields are immutable values except its data, which each copy gets afresh: all the
-    deep copy protects. Everything else (the channel registry, the queues, timestamps, is_rx) is
+    deep copy protects. The receive queue is a queue.SimpleQueue (unbounded, like VirtualBus's
+    default queue.Queue(0), with the same put/get signatures): a Queue's put and get take a
+    Condition and a lock in Python each time, a third of a frame's cost. With no filters set,
+    recv takes the queue's next frame as it is (BusABC.recv's loop only matches filters and
+    logs each frame at level 9). Everything else (the channel registry, timestamps, is_rx) is
     VirtualBus's, so these buses share channels with plain `virtual` ones, such as an independent
     master's. Built directly, not through can.Bus: python-can's config files do not apply (the
     topology says everything a virtual bus takes).
     """
+
+    def __init__(self, channel: str, **kwargs) -> None:
+        if kwargs.get("rx_queue_size", 0):
+            raise BridgeError(f"rx_queue_size {kwargs['rx_queue_size']}: a copying virtual bus's queue is unbounded")
+        super().__init__(channel=channel, **kwargs)
+        with channels_lock:
+            index = next(i for i, q in enumerate(self.channel) if q is self.queue)
+            self.queue = self.channel[index] = queue.SimpleQueue()
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self._filters is not None:
+            return super().recv(timeout)
+        self._check_if_open()
+        try:
+            return self.queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
@@ -129,6 +154,7 @@ class BusLink:
         self._messages: dict[int, can.Message] = {}
         self._sync = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
         self.bus: can.BusABC | None = None
+        self._listeners: list[can.Listener] = []
 
     def connect(self) -> None:
         kwargs: dict = {"interface": self.spec.interface, "channel": self.spec.channel}
@@ -160,14 +186,28 @@ class BusLink:
     def take_over(self) -> None:
         """Stop the notifier thread: from now on frames are received only by `receive`."""
         self.network.notifier.stop()
+        self._listeners = [x for x in self.network.listeners if not isinstance(x, canopen.network.MessageListener)]
 
     def receive(self, timeout_s: float) -> bool:
-        """Receive and dispatch one frame (waiting up to timeout_s); False if none came."""
+        """Receive and dispatch one frame (waiting up to timeout_s); False if none came.
+
+        The frame goes to the Network's subscribers as canopen's MessageListener would send it
+        (data frames only; a callback's exception is logged, not raised), without its node scanner,
+        which nothing here reads: that dispatch was a sixth of a simulated cycle.
+        """
         msg = self.bus.recv(timeout_s)
         if msg is None:
             return False
-        for listener in self.network.listeners:
+        for listener in self._listeners:
             listener.on_message_received(msg)
+        if not (msg.is_error_frame or msg.is_remote_frame):
+            callbacks = self.network.subscribers.get(msg.arbitration_id)
+            if callbacks:
+                try:
+                    for callback in callbacks:
+                        callback(msg.arbitration_id, msg.data, msg.timestamp)
+                except Exception as exc:  # as canopen's MessageListener: a handler's error stops no cycle
+                    log.error("bus %s: handler of COB-ID 0x%X failed: %s", self.spec.name, msg.arbitration_id, exc)
         return True
 
     def subscribe(self, cob_id: int, callback) -> None:

@@ -28,6 +28,7 @@ import enum
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import canopen
@@ -183,6 +184,9 @@ class CanMaster(Backend):
         self._heartbeats: list = []
         self._feedback: BusFeedback | None = None
         self._started = False
+        # Called while a cycle's feedback is awaited, if set: serves simulated drives in this process
+        # (StandIn.lockstep); returns whether they answered.
+        self.idle: Callable[[], bool] | None = None
 
     # -- life cycle -------------------------------------------------------------------------------
     def start(self) -> CanMaster:
@@ -350,10 +354,15 @@ class CanMaster(Backend):
                 link.send_pdo(cob_id, pack(words[i], per_mille[i]))
             link.send_sync()
         deadline = sync_time + self.feedback_wait_s
+        idle = self.idle
         for bus, (link, _) in enumerate(self._plan):
             while pending[bus] > 0:
                 remaining = deadline - time.perf_counter()
-                if remaining <= 0 or not link.receive(remaining):
+                if remaining <= 0:
+                    break
+                if link.receive(0.0) or (idle is not None and idle()):
+                    continue  # a frame, or the drives in this process answered: look again
+                if not link.receive(remaining):
                     break
         self.cycles += 1
         if any(pending):

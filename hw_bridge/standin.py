@@ -10,7 +10,9 @@ One thread serves every bus (canopen's notifier threads are stopped): it reads
 each bus up to that bus's SYNC and then leaves it alone until the cycle is
 stepped, so frames of the next cycle wait in the bus's queue; while a SYNC is
 outstanding it polls, so SDO and NMT keep being served and the drives' heartbeat
-consumers keep running even when no master clocks.
+consumers keep running even when no master clocks. A master in the same process may
+instead serve the stand-in itself while it waits for feedback (`lockstep()`, as the
+scenarios do): the same dispatch and cycle, on the master's thread.
 
 In-process: `with StandIn(topology, world): ...` opens its own python-can buses.
 As its own process: `workstation simulate --topology vcan`.
@@ -21,6 +23,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +80,7 @@ class StandIn:
         self.drives: tuple[SimulatedDrive, ...] = ()
         self.imu: SimulatedImu | None = None
         self._synced: set[str] = set()
+        self._links = list(self.links.items())
         self.cycles = 0
         self._stop = threading.Event()
         self._server: threading.Thread | None = None
@@ -131,20 +135,47 @@ class StandIn:
             raise
 
     def _serve_buses(self) -> None:
-        links = list(self.links.items())
         while not self._stop.is_set():
-            waiting = None
-            for name, link in links:
-                while name not in self._synced and link.receive(0.0):
-                    pass
-                if waiting is None and name not in self._synced:
-                    waiting = link
-            if waiting is None:  # the cycle's SYNC is in on every bus
-                self._synced.clear()
-                self._cycle()
-            else:
-                self._check_heartbeats()
+            waiting = self._serve_pending()
+            if waiting is not None:
                 waiting.receive(POLL_S)
+
+    def _serve_pending(self) -> BusLink | None:
+        """Dispatch what has come in, up to each bus's SYNC, and step the cycle once every SYNC is in.
+
+        Returns None if the cycle was stepped, else a bus whose SYNC is still outstanding.
+        """
+        waiting = None
+        for name, link in self._links:
+            while name not in self._synced and link.receive(0.0):
+                pass
+            if waiting is None and name not in self._synced:
+                waiting = link
+        if waiting is None:  # the cycle's SYNC is in on every bus
+            self._synced.clear()
+            self._cycle()
+        else:
+            self._check_heartbeats()
+        return waiting
+
+    def lockstep(self) -> Callable[[], bool]:
+        """Stop the server thread; return the function that serves the stand-in from now on.
+
+        For a master in the same process: it calls the returned function while it waits for a
+        cycle's feedback (CanMaster.idle), so that a simulated cycle costs no thread hand-offs
+        (the server thread's wake-ups and the GIL's passes between it and the master were about
+        half of a cycle). The function dispatches what came in and steps the cycle if its SYNC is
+        in on every bus; it returns whether it stepped. Frames still cross the buses: the
+        stand-in sees only what a drive on the bus would. Served so, the stand-in's time moves
+        only while its master runs cycles: a master that stops also stops the physics (its
+        heartbeat consumers are checked only when served).
+        """
+        if self._server is None:
+            raise BridgeError("lockstep(): the stand-in is not started")
+        self._stop.set()
+        self._server.join()
+        self._server = None
+        return lambda: self._serve_pending() is None
 
     def _check_heartbeats(self) -> None:
         now = time.monotonic()

@@ -16,7 +16,7 @@ import pytest
 from control_core.backend import DriveCommand
 from hw_bridge.cia402 import State
 from hw_bridge.drive_node import EMCY_HEARTBEAT_LOST, EMCY_OVERCURRENT
-from hw_bridge.errors import BusLoadError
+from hw_bridge.errors import BridgeError, BusLoadError
 from hw_bridge.master import LIVENESS_FAULT, CanMaster, Group
 from hw_bridge.pdo import DRIVE_EDS, SYNC_COB_ID, rpdo_cob_id, tpdo_cob_id
 from hw_bridge.standin import StandIn, world_for
@@ -27,14 +27,27 @@ ALL_ON = np.ones(12, bool)
 HIP = 4
 
 
-@pytest.fixture
-def bridge():
-    """Stand-in and master on a private copy of the sim topology, every group armed."""
+@pytest.fixture(params=["own thread", "lockstep"])
+def bridge(request):
+    """Stand-in and master on a private copy of the sim topology, every group armed; the stand-in
+    served by its own thread, or by the master while it waits for feedback (StandIn.lockstep)."""
     topo = private_topology()
     world = world_for(topo, "flat")
     with StandIn(topo, world) as standin, CanMaster(topo, feedback_wait_s=0.2) as master:
         master.enable(Group.ALL)
+        if request.param == "lockstep":
+            master.idle = standin.lockstep()
         yield topo, world, standin, master
+
+
+def wait_served(master: CanMaster, condition, timeout_s: float = 2.0) -> bool:
+    """wait_until for the stand-in's side: in lockstep the stand-in runs only while the master cycles."""
+    if master.idle is None:
+        return wait_until(condition, timeout_s)
+    end = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < end:
+        cycle(master)
+    return condition()
 
 
 def cycle(master: CanMaster, n: int = 1, torque=None, enable=ALL_ON):
@@ -109,7 +122,7 @@ def test_master_heartbeat_lost_quick_stops_the_drives_within_their_consumer_time
     assert all(d.machine.state is State.OPERATION_ENABLED for d in standin.drives)
     master.stop_heartbeat()
     stopped_at = time.monotonic()
-    assert wait_until(lambda: all(d.master_lost for d in standin.drives), timeout_s=1.0)
+    assert wait_served(master, lambda: all(d.master_lost for d in standin.drives), timeout_s=1.0)
     elapsed = time.monotonic() - stopped_at
     consumer = topo.heartbeat_consumer_ms / 1000
     # The last heartbeat went out at most one producer period before the stop.
@@ -174,7 +187,7 @@ def test_malformed_oversized_and_unknown_frames_are_counted_and_ignored_on_both_
         ]
         for msg in frames:
             bus.send(msg)
-        assert wait_until(lambda: standin.stats().unknown >= 4)
+        assert wait_served(master, lambda: standin.stats().unknown >= 4)
         fb = cycle(master, 5)  # the master reads its buses in its cycle
         assert master.stats().traffic.unknown >= 2
     finally:
@@ -190,3 +203,9 @@ def test_a_topology_over_the_bus_capacity_is_refused_by_the_master():
     slow = tuple(dataclasses.replace(b, fd=False, data_bitrate=None) for b in topo.buses)
     with pytest.raises(BusLoadError, match=r"buses\.base\.load"):
         CanMaster(dataclasses.replace(topo, buses=slow))
+
+
+def test_lockstep_needs_a_started_stand_in():
+    topo = private_topology()
+    with pytest.raises(BridgeError, match="not started"):
+        StandIn(topo, world_for(topo, "flat")).lockstep()

@@ -1,4 +1,4 @@
-"""CopyingVirtualBus against python-can's own virtual bus, back to back on one channel."""
+"""CopyingVirtualBus against python-can's own virtual bus, back to back on one channel; BusLink's dispatch."""
 
 from __future__ import annotations
 
@@ -7,7 +7,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hw_bridge.can_bus import CopyingVirtualBus
+from hw_bridge.can_bus import BusLink, CopyingVirtualBus
+from hw_bridge.errors import BridgeError
+from hw_bridge.topology import BusSpec
 
 FIELDS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc", "data", "is_fd")
 FIELDS += ("bitrate_switch", "error_state_indicator", "channel", "is_rx")
@@ -86,3 +88,41 @@ def test_a_closed_bus_refuses_to_send(pair):
     ours.shutdown()
     with pytest.raises(can.CanOperationError):
         ours.send(can.Message(arbitration_id=1, is_extended_id=False))
+
+
+def test_filters_apply_as_on_any_bus(pair):
+    """With filters set, recv takes BusABC's filtering path; without, the queue's frames as they came."""
+    ours, theirs = pair
+    ours.set_filters([{"can_id": 0x181, "can_mask": 0x7FF, "extended": False}])
+    for cob in (0x201, 0x181):
+        theirs.send(can.Message(arbitration_id=cob, is_extended_id=False))
+    assert ours.recv(1.0).arbitration_id == 0x181
+    assert ours.recv(0.0) is None
+    ours.set_filters(None)
+    theirs.send(can.Message(arbitration_id=0x201, is_extended_id=False))
+    assert ours.recv(1.0).arbitration_id == 0x201
+
+
+def test_an_rx_queue_size_is_refused():
+    with pytest.raises(BridgeError, match="rx_queue_size 4"):
+        CopyingVirtualBus(channel="copying-bounded", rx_queue_size=4)
+
+
+def test_a_failing_handler_is_logged_and_the_link_receives_on(caplog):
+    link = BusLink(BusSpec("b", "virtual", "copying-link", 1_000_000, False, None))
+    sender = can.Bus(interface="virtual", channel="copying-link")
+    seen = []
+    try:
+        link.connect()
+        link.take_over()
+        link.subscribe(0x181, lambda _c, _d, _t: 1 / 0)
+        link.subscribe(0x182, lambda c, d, _t: seen.append((c, bytes(d))))
+        for cob in (0x181, 0x182):
+            sender.send(can.Message(arbitration_id=cob, data=b"\x07", is_extended_id=False))
+        assert link.receive(1.0) and link.receive(1.0)
+        assert seen == [(0x182, b"\x07")]
+        assert "COB-ID 0x181" in caplog.text and "division by zero" in caplog.text
+        assert link.counter.stats().received == 2 and link.counter.stats().unknown == 0
+    finally:
+        sender.shutdown()
+        link.disconnect()

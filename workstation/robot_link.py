@@ -74,10 +74,13 @@ def open_link(world: SimWorld, options: LinkOptions = BRIDGE) -> Iterator[RobotL
         yield RobotLink(DirectBackend(world), "direct")
         return
     topo = options.bus_topology
-    with standin_on(topo, world, options.record):
+    with standin_on(topo, world, options.record) as standin:
         # Headless runs are not real time: a cycle starved by the machine must not read as a lost drive.
         with CanMaster(topo, feedback_wait_s=HEADLESS_FEEDBACK_WAIT_S) as master:
             master.enable(Group.ALL)
+            # After bring-up (whose SDO needs the stand-in's own thread), the master serves the stand-in
+            # while it waits for feedback: a simulated cycle then has no thread hand-off.
+            master.idle = standin.lockstep()
             yield RobotLink(master, f"bridge ({topo.name} topology)", master)
 
 
