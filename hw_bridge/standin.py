@@ -168,14 +168,29 @@ class StandIn:
         in on every bus; it returns whether it stepped. Frames still cross the buses: the
         stand-in sees only what a drive on the bus would. Served so, the stand-in's time moves
         only while its master runs cycles: a master that stops also stops the physics (its
-        heartbeat consumers are checked only when served).
+        heartbeat consumers are checked only when served). A simulation that breaks falls silent on
+        the bus, as it does on its own thread: the exception is logged here, not raised into the
+        master, which then declares the drives lost.
         """
         if self._server is None:
             raise BridgeError("lockstep(): the stand-in is not started")
         self._stop.set()
         self._server.join()
         self._server = None
-        return lambda: self._serve_pending() is None
+        broken = False
+
+        def serve() -> bool:
+            nonlocal broken
+            if broken:
+                return False
+            try:
+                return self._serve_pending() is None
+            except Exception:
+                log.exception("stand-in: the simulation stopped")
+                broken = True
+                return False
+
+        return serve
 
     def _check_heartbeats(self) -> None:
         now = time.monotonic()

@@ -209,3 +209,21 @@ def test_lockstep_needs_a_started_stand_in():
     topo = private_topology()
     with pytest.raises(BridgeError, match="not started"):
         StandIn(topo, world_for(topo, "flat")).lockstep()
+
+
+def test_a_simulation_that_breaks_in_lockstep_falls_silent_and_the_master_faults(caplog):
+    """As on its own thread: the stand-in's error is logged, not raised into the master, which faults."""
+    topo = private_topology()
+    world = world_for(topo, "flat")
+    with StandIn(topo, world) as standin, CanMaster(topo, feedback_wait_s=0.05) as master:
+        master.enable(Group.ALL)
+        master.idle = standin.lockstep()
+        cycle(master, 4)
+
+        def broken_step(_torque):
+            raise FloatingPointError("simulation diverged")
+
+        world.step = broken_step
+        fb = cycle(master, topo.feedback_timeout_cycles)
+        assert fb.fault.all() and (master.stats().faults == LIVENESS_FAULT).all()
+        assert "stand-in: the simulation stopped" in caplog.text and "simulation diverged" in caplog.text
