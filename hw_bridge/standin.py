@@ -164,13 +164,14 @@ class StandIn:
         For a master in the same process: it calls the returned function while it waits for a
         cycle's feedback (CanMaster.idle), so that a simulated cycle costs no thread hand-offs
         (the server thread's wake-ups and the GIL's passes between it and the master were about
-        half of a cycle). The function dispatches what came in and steps the cycle if its SYNC is
-        in on every bus; it returns whether it stepped. Frames still cross the buses: the
-        stand-in sees only what a drive on the bus would. Served so, the stand-in's time moves
-        only while its master runs cycles: a master that stops also stops the physics (its
-        heartbeat consumers are checked only when served). A simulation that breaks falls silent on
-        the bus, as it does on its own thread: the exception is logged here, not raised into the
-        master, which then declares the drives lost.
+        a third of a cycle: 532 against 770 Hz unpaced in benchmarks/bridge_cycle.py). The
+        function dispatches what came in and steps the cycle if its SYNC is in on every bus; it
+        returns whether it stepped. Frames still cross the buses: the stand-in sees only what a
+        drive on the bus would. Served so, the stand-in's time moves only while its master runs
+        cycles: a master that stops also stops the physics (its heartbeat consumers are checked
+        only when served). A simulation that breaks falls silent on the bus, as it does on its
+        own thread: the exception is logged here, not raised into the master, which then
+        declares the drives lost.
         """
         if self._server is None:
             raise BridgeError("lockstep(): the stand-in is not started")
