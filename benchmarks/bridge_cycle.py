@@ -5,9 +5,9 @@ process) with the control step in the loop, the robot standing enabled on the
 flat; the stand-in served by its own thread, then by the master while it waits
 for feedback (StandIn.lockstep, as the scenarios run it). Prints, paced at the
 topology's 1 kHz: CPU use, SYNC-to-last-feedback latency (p50, p99), incomplete
-cycles and missed deadlines; unpaced: the highest closed-loop rate reached and
-where a cycle's time goes; with --scenario, the unpaced realtime factor of
-slope-guide through the bridge.
+cycles and missed deadlines; unpaced: the highest closed-loop rate reached; both:
+where a cycle's time goes, the stand-in's cycle included; with --scenario, the
+unpaced realtime factor of slope-guide through the bridge.
 """
 
 from __future__ import annotations
@@ -66,7 +66,10 @@ def run(seconds: float, paced: bool, lockstep: bool, cm) -> None:
             print(f"  highest closed-loop rate:            {ticks / wall:.0f} Hz")
         for name, p in stats.phases.items():
             print(f"  {name:<8} median {1e6 * p.median_s:7.0f} us   p99 {1e6 * p.p99_s:7.0f} us")
-        print(f"  stand-in: {standin.stats()}")
+        own = standin.stats()
+        c50, c99 = np.percentile(own.cycle_s[-ticks:] * 1e6, [50, 99])
+        print(f"  stand-in's cycle (in the write phase): median {c50:5.0f} us   p99 {c99:5.0f} us")
+        print(f"  stand-in: {own}")
 
 
 def main() -> None:

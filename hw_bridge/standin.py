@@ -24,7 +24,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -39,6 +39,7 @@ from hw_bridge.topology import Topology
 log = logging.getLogger(__name__)
 STOPPED_SPEED = 0.05  # rad/s: a quick-stopping joint slower than this has stopped
 SIMULATED_INTERFACES = ("virtual",)  # besides SocketCAN's vcan* channels
+CYCLE_HISTORY = 10_000  # cycles whose duration StandInStats keeps
 POLL_S = 0.002  # s: how long the server waits on one bus for its SYNC before looking at the others (each
 # wake-up takes the GIL from the controller; SDO on another bus waits at most this long)
 
@@ -46,12 +47,19 @@ POLL_S = 0.002  # s: how long the server waits on one bus for its SYNC before lo
 @dataclass(frozen=True)
 class StandInStats:
     """cycles: physics periods stepped; frames received, unknown (no node expects the COB-ID) and
-    malformed (wrong length) over all buses."""
+    malformed (wrong length) over all buses; cycle_s: s, how long each of the last CYCLE_HISTORY
+    cycles took from its last SYNC in to its last TPDO out (the drives, the physics and the IMU)."""
 
     cycles: int
     received: int
     unknown: int
     malformed: int
+    cycle_s: np.ndarray = field(repr=False)
+
+
+def oldest_first(ring: np.ndarray, count: int) -> np.ndarray:
+    """The entries of a ring buffer written `count` times (entry k at k % len), oldest first, as a new array."""
+    return ring[:count].copy() if count < len(ring) else np.roll(ring, -(count % len(ring)))
 
 
 def world_for(topology: Topology, scene: str, seed: int = 0) -> SimWorld:
@@ -82,6 +90,7 @@ class StandIn:
         self._synced: set[str] = set()
         self._links = list(self.links.items())
         self.cycles = 0
+        self._cycle_s = np.zeros(CYCLE_HISTORY)
         self._stop = threading.Event()
         self._server: threading.Thread | None = None
 
@@ -122,7 +131,8 @@ class StandIn:
 
     def stats(self) -> StandInStats:
         traffic = TrafficStats.total(link.counter.stats() for link in self.links.values())
-        return StandInStats(self.cycles, traffic.received, traffic.unknown, traffic.malformed)
+        recent = oldest_first(self._cycle_s, self.cycles)
+        return StandInStats(self.cycles, traffic.received, traffic.unknown, traffic.malformed, recent)
 
     # -- the cycle --------------------------------------------------------------------------------
     def _serve(self) -> None:
@@ -199,6 +209,7 @@ class StandIn:
             d.check_master(now)
 
     def _cycle(self) -> None:
+        start = time.perf_counter()
         self._check_heartbeats()
         for d in self.drives:
             d.on_sync()
@@ -219,6 +230,7 @@ class StandIn:
         for d, (position, velocity, torque_pm, stopped) in zip(self.drives, rows, strict=True):
             d.publish(position, velocity, torque_pm, stopped)
         self.imu.publish(fb.imu_quat, fb.imu_gyro, fb.imu_accel)
+        self._cycle_s[self.cycles % CYCLE_HISTORY] = time.perf_counter() - start
         self.cycles += 1
 
     def _on_heartbeat(self, bus: str) -> None:
