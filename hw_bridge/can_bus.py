@@ -154,7 +154,6 @@ class BusLink:
         self._messages: dict[int, can.Message] = {}
         self._sync = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
         self.bus: can.BusABC | None = None
-        self._listeners: list[can.Listener] = []
 
     def connect(self) -> None:
         kwargs: dict = {"interface": self.spec.interface, "channel": self.spec.channel}
@@ -186,20 +185,19 @@ class BusLink:
     def take_over(self) -> None:
         """Stop the notifier thread: from now on frames are received only by `receive`."""
         self.network.notifier.stop()
-        self._listeners = [x for x in self.network.listeners if not isinstance(x, canopen.network.MessageListener)]
 
     def receive(self, timeout_s: float) -> bool:
         """Receive and dispatch one frame (waiting up to timeout_s); False if none came.
 
-        The frame goes to the Network's subscribers as canopen's MessageListener would send it
-        (data frames only; a callback's exception is logged, not raised), without its node scanner,
-        which nothing here reads: that dispatch was a sixth of a simulated cycle.
+        The frame goes to the two listeners the notifier fed: the traffic counter, and the Network's
+        subscribers as canopen's MessageListener would send it (data frames only; a callback's
+        exception is logged, not raised), without its node scanner, which nothing here reads: that
+        dispatch was a sixth of a simulated cycle.
         """
         msg = self.bus.recv(timeout_s)
         if msg is None:
             return False
-        for listener in self._listeners:
-            listener.on_message_received(msg)
+        self.counter.on_message_received(msg)
         if not (msg.is_error_frame or msg.is_remote_frame):
             callbacks = self.network.subscribers.get(msg.arbitration_id)
             if callbacks:

@@ -67,6 +67,7 @@ from hw_bridge.pdo import (
     rpdo_cob_id,
     tpdo_cob_id,
 )
+from hw_bridge.recent import RecentValues
 from hw_bridge.topology import Topology
 
 log = logging.getLogger(__name__)
@@ -114,7 +115,7 @@ class Emcy:
 @dataclass(frozen=True)
 class MasterStats:
     """cycles: SYNCs sent; incomplete: cycles whose feedback was not all in within feedback_wait_s;
-    latency_s: SYNC to last feedback frame of each complete cycle (last `latency_window` cycles);
+    latency_s: SYNC to last feedback frame of each complete cycle (last `latency_window` cycles, oldest first);
     faults: (12,) latched fault code per drive (0 none, LIVENESS_FAULT, or the EMCY code);
     traffic: frames received, unknown and malformed over all buses; emcy: every EMCY received."""
 
@@ -178,8 +179,7 @@ class CanMaster(Backend):
         self._emcy: list[Emcy] = []
         self.cycles = 0
         self.incomplete = 0
-        self._latency = np.zeros(latency_window)
-        self._latency_count = 0
+        self._latency = RecentValues(latency_window)
         self._nodes: list[canopen.RemoteNode] = []
         self._heartbeats: list = []
         self._feedback: BusFeedback | None = None
@@ -307,11 +307,10 @@ class CanMaster(Backend):
         self._heartbeats.clear()
 
     def stats(self) -> MasterStats:
-        count = min(self._latency_count, len(self._latency))
         return MasterStats(
             self.cycles,
             self.incomplete,
-            self._latency[:count].copy(),
+            self._latency.values(),
             self._faults.copy(),
             TrafficStats.total(link.counter.stats() for link in self.links.values()),
             tuple(self._emcy),
@@ -368,7 +367,7 @@ class CanMaster(Backend):
         if any(pending):
             self.incomplete += 1
         else:
-            self._record_latency(time.perf_counter() - sync_time)
+            self._latency.record(time.perf_counter() - sync_time)
         for link, _ in self._plan:  # whatever else came in: EMCY, SDO responses, heartbeats
             while link.receive(0.0):
                 pass
@@ -403,10 +402,6 @@ class CanMaster(Backend):
         )
 
     # -- notifier threads -------------------------------------------------------------------------
-    def _record_latency(self, latency: float) -> None:
-        self._latency[self._latency_count % len(self._latency)] = latency
-        self._latency_count += 1
-
     def _on_tpdo1(self, i: int, data: bytearray) -> None:
         if len(data) != self._tpdo1.size:
             self._plan[self._bus_of[i]][0].counter.count_malformed()

@@ -33,6 +33,7 @@ from hw_bridge.drive_node import SimulatedDrive
 from hw_bridge.errors import BridgeError
 from hw_bridge.imu_node import SimulatedImu
 from hw_bridge.pdo import MASTER_NODE_ID, SYNC_COB_ID, JointScaling, heartbeat_cob_id
+from hw_bridge.recent import RecentValues
 from hw_bridge.sim_world import ImuNoise, SimWorld
 from hw_bridge.topology import Topology
 
@@ -55,11 +56,6 @@ class StandInStats:
     unknown: int
     malformed: int
     cycle_s: np.ndarray = field(repr=False)
-
-
-def oldest_first(ring: np.ndarray, count: int) -> np.ndarray:
-    """The entries of a ring buffer written `count` times (entry k at k % len), oldest first, as a new array."""
-    return ring[:count].copy() if count < len(ring) else np.roll(ring, -(count % len(ring)))
 
 
 def world_for(topology: Topology, scene: str, seed: int = 0) -> SimWorld:
@@ -88,9 +84,8 @@ class StandIn:
         self.drives: tuple[SimulatedDrive, ...] = ()
         self.imu: SimulatedImu | None = None
         self._synced: set[str] = set()
-        self._links = list(self.links.items())
         self.cycles = 0
-        self._cycle_s = np.zeros(CYCLE_HISTORY)
+        self._cycle_s = RecentValues(CYCLE_HISTORY)
         self._stop = threading.Event()
         self._server: threading.Thread | None = None
 
@@ -131,8 +126,7 @@ class StandIn:
 
     def stats(self) -> StandInStats:
         traffic = TrafficStats.total(link.counter.stats() for link in self.links.values())
-        recent = oldest_first(self._cycle_s, self.cycles)
-        return StandInStats(self.cycles, traffic.received, traffic.unknown, traffic.malformed, recent)
+        return StandInStats(self.cycles, traffic.received, traffic.unknown, traffic.malformed, self._cycle_s.values())
 
     # -- the cycle --------------------------------------------------------------------------------
     def _serve(self) -> None:
@@ -156,7 +150,7 @@ class StandIn:
         Returns None if the cycle was stepped, else a bus whose SYNC is still outstanding.
         """
         waiting = None
-        for name, link in self._links:
+        for name, link in self.links.items():
             while name not in self._synced and link.receive(0.0):
                 pass
             if waiting is None and name not in self._synced:
@@ -230,7 +224,7 @@ class StandIn:
         for d, (position, velocity, torque_pm, stopped) in zip(self.drives, rows, strict=True):
             d.publish(position, velocity, torque_pm, stopped)
         self.imu.publish(fb.imu_quat, fb.imu_gyro, fb.imu_accel)
-        self._cycle_s[self.cycles % CYCLE_HISTORY] = time.perf_counter() - start
+        self._cycle_s.record(time.perf_counter() - start)
         self.cycles += 1
 
     def _on_heartbeat(self, bus: str) -> None:

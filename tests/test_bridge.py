@@ -19,7 +19,7 @@ from hw_bridge.drive_node import EMCY_HEARTBEAT_LOST, EMCY_OVERCURRENT
 from hw_bridge.errors import BridgeError, BusLoadError
 from hw_bridge.master import LIVENESS_FAULT, CanMaster, Group
 from hw_bridge.pdo import DRIVE_EDS, SYNC_COB_ID, rpdo_cob_id, tpdo_cob_id
-from hw_bridge.standin import StandIn, oldest_first, world_for
+from hw_bridge.standin import StandIn, world_for
 from tests.bridge_fixtures import private_topology, tap, wait_until
 
 pytestmark = pytest.mark.usefixtures("no_leaks")
@@ -228,10 +228,3 @@ def test_a_simulation_that_breaks_in_lockstep_falls_silent_and_the_master_faults
         fb = cycle(master, topo.feedback_timeout_cycles)
         assert fb.fault.all() and (master.stats().faults == LIVENESS_FAULT).all()
         assert "stand-in: the simulation stopped" in caplog.text and "simulation diverged" in caplog.text
-
-
-def test_a_ring_buffer_reads_oldest_first_before_and_after_it_wraps():
-    ring = np.zeros(4)
-    for count in range(1, 11):
-        ring[(count - 1) % 4] = count  # the count-th write
-        assert oldest_first(ring, count).tolist() == list(range(max(1, count - 3), count + 1))
