@@ -25,21 +25,29 @@ class BusRecorder:
         self.path = Path(path)
         self._buses: list[can.BusABC] = []
         self._notifier: can.Notifier | None = None
+        self._logger: can.Listener | None = None
 
     def start(self) -> BusRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         for spec in self.topology.buses:
             kwargs = {"fd": True} if spec.fd else {}
             self._buses.append(can.Bus(interface=spec.interface, channel=spec.channel, **kwargs))
-        # One file fed by a thread per bus: the Notifier serialises its listeners' calls, and its
-        # stop() stops (closes) the Logger.
-        self._notifier = can.Notifier(self._buses, [can.Logger(self.path)], timeout=0.1)
+        # One file fed by a thread per bus: the Notifier serialises its listeners' calls. It gets a
+        # forwarder, whose stop() is Listener's no-op, so that the Logger outlives the readers (stop).
+        self._logger = can.Logger(self.path)
+        self._notifier = can.Notifier(self._buses, [_Forward(self._logger)], timeout=0.1)
         return self
 
     def stop(self) -> None:
         if self._notifier is not None:
+            # The Notifier's readers stop where they are; what they had not taken yet is the traffic's
+            # tail (seen: 389 of a burst of 3000 frames), logged here after them, in each bus's order.
             self._notifier.stop()
             self._notifier = None
+            for bus in self._buses:
+                while (msg := bus.recv(0.0)) is not None:
+                    self._logger.on_message_received(msg)
+            self._logger.stop()
         for bus in self._buses:
             bus.shutdown()
         self._buses.clear()
@@ -49,3 +57,13 @@ class BusRecorder:
 
     def __exit__(self, *_exc) -> None:
         self.stop()
+
+
+class _Forward(can.Listener):
+    """Passes frames on to `target` and leaves stopping it to the owner."""
+
+    def __init__(self, target: can.Listener) -> None:
+        self.target = target
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.target.on_message_received(msg)

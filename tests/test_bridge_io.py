@@ -113,3 +113,16 @@ def test_the_stand_in_as_its_own_process_on_vcan():
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+def test_the_recording_keeps_the_traffics_tail_its_readers_had_not_taken_yet(tmp_path):
+    """Frames still queued when the recording stops are logged too (seen: a faster bridge outran the readers)."""
+    topo = private_topology()
+    log = tmp_path / "burst.log"
+    spec = topo.buses[0]
+    with can.Bus(interface="virtual", channel=spec.channel) as sender:
+        with BusRecorder(topo, log):
+            for k in range(3000):
+                sender.send(can.Message(arbitration_id=0x181, data=k.to_bytes(2, "little"), is_extended_id=False))
+    logged = [int.from_bytes(m.data, "little") for m in can.LogReader(log)]
+    assert logged == list(range(3000))
