@@ -6,8 +6,11 @@ flat; the stand-in served by its own thread, then by the master while it waits
 for feedback (StandIn.lockstep, as the scenarios run it). Prints, paced at the
 topology's 1 kHz: CPU use, SYNC-to-last-feedback latency (p50, p99), incomplete
 cycles and missed deadlines; unpaced: the highest closed-loop rate reached; both:
-where a cycle's time goes, the stand-in's cycle included; with --scenario, the
-unpaced realtime factor of slope-guide through the bridge.
+where a cycle's time goes, the stand-in's cycle included. Then the bridge alone:
+the same cycle with a fixed command and no control step, its rate the ceiling of
+any controller's through this bridge. With --scenario, the unpaced realtime factor
+of slope-guide through the bridge. (`pacing_floor.py` gives the deadlines the
+machine itself loses at 1 kHz.)
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import time
 
 import numpy as np
 
+from control_core.backend import DriveCommand
 from control_core.core import ControlCore
 from control_core.intent import IntentBox
 from control_core.loop import ControlLoop
@@ -72,6 +76,32 @@ def run(seconds: float, paced: bool, lockstep: bool, cm) -> None:
         print(f"  stand-in: {own}")
 
 
+def bridge_alone(seconds: float) -> None:
+    """Master and stand-in in lockstep, unpaced, a fixed command (zero torque, every drive enabled)."""
+    topo = load_topology("sim")
+    world = world_for(topo, "flat")
+    with StandIn(topo, world) as standin, CanMaster(topo) as master:
+        master.enable(Group.ALL)
+        master.idle = standin.lockstep()
+        command = DriveCommand(torque=np.zeros(12), enable=np.ones(12, bool))
+        for _ in range(300):
+            master.read()
+            master.write(command)
+        ticks = round(seconds / topo.period_s)
+        durations = np.empty(ticks)
+        for k in range(ticks):
+            t0 = time.perf_counter()
+            master.read()
+            master.write(command)
+            durations[k] = time.perf_counter() - t0
+        c50, c99 = np.percentile(standin.stats().cycle_s[-ticks:] * 1e6, [50, 99])
+    p50, p99 = np.percentile(durations * 1e6, [50, 99])
+    print(f"bridge alone (no control step), unpaced, stand-in served by the master: {ticks} ticks")
+    print(f"  cycle:                               median {p50:5.0f} us   p99 {p99:5.0f} us")
+    print(f"  stand-in's cycle (physics included): median {c50:5.0f} us   p99 {c99:5.0f} us")
+    print(f"  rate:                                {ticks / durations.sum():.0f} Hz")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per measurement")
@@ -81,6 +111,7 @@ def main() -> None:
     for lockstep in (False, True):
         run(args.seconds, True, lockstep, cm)
         run(args.seconds, False, lockstep, cm)
+    bridge_alone(args.seconds)
     if args.scenario:
         from workstation.scenarios import run_scenario
 
