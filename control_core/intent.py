@@ -45,7 +45,10 @@ class Intent:
     hand_gains: Gains = field(default_factory=lambda: Gains(400.0, 40.0))
     posture_gains: Gains = field(default_factory=lambda: Gains(30.0, 11.0))
     base_damping: float = 0.5  # 1/s, damping of base translation left free by the tasks
-    heading_gains: Gains = field(default_factory=lambda: Gains(20.0, 9.0))  # holding the base's heading
+    # Holding the base's heading: stiff (2.1 Hz, critically damped). The pull's moment about the base at the
+    # ramp's foot swung a 0.7 Hz heading (20, 9) by +-3 deg, which moved the hand across the grip: a +-16 N
+    # lateral pull that rocked the COM (slope-guide: COM max 6.4 -> 5.0 mm, heading within 2 deg, not 6-11).
+    heading_gains: Gains = field(default_factory=lambda: Gains(180.0, 27.0))
     posture_mode: PostureMode = PostureMode.SELF_MOTION
     hand_force_feedforward: bool = True  # estimate the operator's pull on the hand and compensate it
 
