@@ -21,21 +21,20 @@ from workstation.scenarios import (
     write_outputs,
 )
 
-# Regression bounds at what this controller achieves now, not the targets
-# (COM <= 5 mm, every wheel loaded throughout): measured here on this transition,
-# COM error max 9.6 mm, rms 3.0 mm, and a wheel unloaded for 0.144 s in all while the
-# operator pulls up to the grip's 60 N cap (before the hand-force and tilt terms:
-# 14.5 mm and 0.26 s); wheel slip rms 0.025 m/s (0.081 m/s with the slipping wheel
-# taken as rolling and driven: the odometry's threshold set out of reach).
-COM_BOUND_M = 0.012
-WHEEL_OFF_BOUND_S = 0.2
+# Led by the hand over this transition the controller meets the balance bounds (COM <= 5 mm, every
+# wheel loaded throughout): measured COM error max 4.6 mm, rms 1.9 mm, every wheel >= 20.6 N, wheel slip rms
+# 0.002 m/s. With the heading held at 0.7 Hz (gains 20 / 9; it swung +-3 deg under the pull, and the grip's
+# lateral pull rocked the COM) this test fails: COM max 5.03 mm, and 16.4 deg of heading in goal mode below.
+# Earlier controllers: 9.6 mm, a wheel unloaded for 0.144 s, slip rms 0.025 m/s (0.081 m/s with the slipping
+# wheel taken as rolling and driven: the odometry's threshold set out of reach).
+COM_BOUND_M = 0.005
 SLIP_BOUND_MPS = 0.03
-# Goal mode over the same transition, measured: the heading turned 16.4 deg at most (the hand task above it uses
-# the yaw too; 35 deg with the heading left below the posture), COM max 8.7 mm, the odometry ended 1.6 cm off and
-# the hand 1.8 cm from its goal (a run before the goal's jump glide: 0.8 and 1.0 cm; the loop over the ramp's foot
-# is chaotic, see benchmarks/scenario_spread.py, hence the margins; tests/test_odometry.py checks the odometry's
-# geometry exactly).
-HEADING_BOUND_DEG = 20.0
+# Goal mode over the same transition, measured: the heading turned 2.5 deg at most (16.4 deg with the 0.7 Hz
+# heading; 35 deg with the heading left below the posture), COM max 8.3 mm, the odometry ended 0.64 cm off and
+# the hand 1.07 cm from its goal (the loop over the ramp's foot was chaotic before the stiffer heading, see
+# benchmarks/scenario_spread.py, hence the margins; tests/test_odometry.py checks the odometry's geometry exactly).
+GOAL_COM_BOUND_M = 0.012
+HEADING_BOUND_DEG = 5.0
 ODOMETRY_BOUND_M = 0.025
 HAND_BOUND_M = 0.025
 
@@ -73,9 +72,9 @@ def test_guided_over_the_flat_to_ramp_transition_keeps_balance(transition_run):
     com = np.linalg.norm(a["com_error"][lead], axis=1)
     print(f"COM error while led: max {com.max() * 1e3:.1f} mm, rms {np.sqrt(np.mean(com**2)) * 1e3:.1f} mm")
     assert com.max() <= COM_BOUND_M
-    unloaded_s = np.sum(a["normal_force"][lead].min(axis=1) <= 0.0) * 1e-3
-    print(f"time with a wheel unloaded: {unloaded_s:.3f} s")
-    assert unloaded_s <= WHEEL_OFF_BOUND_S
+    least_load = a["normal_force"][lead].min()
+    print(f"least wheel load while led: {least_load:.1f} N")
+    assert least_load > 0.0, "every wheel loaded throughout"
     slip_rms = float(np.sqrt(np.mean(a["slip"][lead] ** 2)))
     print(f"wheel slip rms while led: {slip_rms:.4f} m/s")
     assert slip_rms <= SLIP_BOUND_MPS, "a lifted wheel was left spinning (control_core.odometry, ControlCore traction)"
@@ -104,7 +103,7 @@ def test_goal_mode_holds_the_heading_and_reaches_the_goal_over_the_transition(go
         f"hand {hand * 1e2:.2f} cm from its goal, odometry {odometry * 1e2:.2f} cm off"
     )
     assert m["heading_change_max_deg"] <= HEADING_BOUND_DEG
-    assert m["com_error_max_m"] <= COM_BOUND_M and not m["tipped"]
+    assert m["com_error_max_m"] <= GOAL_COM_BOUND_M and not m["tipped"]
     assert hand <= HAND_BOUND_M
     assert odometry <= ODOMETRY_BOUND_M
 
