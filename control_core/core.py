@@ -29,7 +29,8 @@ operator's Intent into drive commands without jumps:
 - led by the hand (guide mode), the base drives toward the pull (LEAD_ADMITTANCE,
   LEAD_DAMPING), the hand rests at a level offset, the support guard limits what
   the references take off a wheel's load (LEAD_LOAD_SWING) and the COM task runs
-  the operator's gains scaled by LEAD_COM_GAINS.
+  the operator's gains scaled by LEAD_COM_GAINS;
+- in goal mode the hand task runs the operator's gains scaled by GOAL_HAND_GAINS.
 """
 
 from __future__ import annotations
@@ -100,6 +101,11 @@ LEAD_SWING_FREE_M, LEAD_SWING_PER_M = 0.003, 20000.0  # m, N/m
 # cannot see (the base tilting over a change of slope, ComTask.tilt_rate) is kv v / kp, and the support guard
 # (LEAD_LOAD_SWING) holds its corrections back at the ramp's edges (120, 22 -> 180, 16).
 LEAD_COM_GAINS = (1.5, 16.0 / 22.0)
+# In goal mode the hand task's gains are the intent's scaled by these (kp, kv): at the intent's 400 / 40 a
+# world goal that stops at once stopped the hand, and the base with it, within 80 ms (4.4 m/s^2 from
+# 0.35 m/s), and a wheel unloaded (slope-goal: 47 ms in all). At 80 / 20 none does (slope-goal's least
+# wheel load 13-16 N, COM max 4.6-5.0 mm); 100 / 20-24 and 150 / 24 left the COM at 5.1-5.4 mm on one path.
+GOAL_HAND_GAINS = (0.2, 0.5)
 CROSSFADE_S = 0.1  # s, blend from the old law's torque after a change of hand or posture mode
 GAIN_TAU_S = 0.05
 # The hand-force estimate's low-pass (control_core.hand_force): slow enough to leave the roller
@@ -381,7 +387,7 @@ class ControlCore:
             for owner, name, (kp, kv) in (
                 (self.com, "gains", com),
                 (self.guide, "gains", (hand.kp, hand.kv)),
-                (self.world_hand, "gains", (hand.kp, hand.kv)),
+                (self.world_hand, "gains", (GOAL_HAND_GAINS[0] * hand.kp, GOAL_HAND_GAINS[1] * hand.kv)),
                 (self.posture, "gains", (posture.kp, posture.kv)),
                 (self.heading, "gains", (heading.kp, heading.kv)),
                 (self.base, "gains", (PARK_KP if self._parked else 0.0, damping)),

@@ -29,9 +29,9 @@ from workstation.scenarios import (
 # wheel taken as rolling and driven: the odometry's threshold set out of reach).
 COM_BOUND_M = 0.005
 SLIP_BOUND_MPS = 0.03
-# Goal mode over the same transition, measured: the heading turned 2.5 deg at most (16.4 deg with the 0.7 Hz
-# heading; 35 deg with the heading left below the posture), COM max 8.3 mm, the odometry ended 0.64 cm off and
-# the hand 1.07 cm from its goal (the loop over the ramp's foot was chaotic before the stiffer heading, see
+# Goal mode over the same transition, measured: the heading turned 2.4 deg at most (16.4 deg with the 0.7 Hz
+# heading; 35 deg with the heading left below the posture), COM max 8.0 mm, the odometry ended 0.46 cm off and
+# the hand 1.02 cm from its goal (the loop over the ramp's foot was chaotic before the stiffer heading, see
 # benchmarks/scenario_spread.py, hence the margins; tests/test_odometry.py checks the odometry's geometry exactly).
 GOAL_COM_BOUND_M = 0.012
 HEADING_BOUND_DEG = 5.0
