@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -25,18 +27,39 @@ from control_core.core import ControlCore
 from control_core.intent import IntentBox
 from control_core.loop import ControlLoop
 from hw_bridge.master import CanMaster, Group
+from hw_bridge.sim_world import SimWorld
 from hw_bridge.standin import StandIn, world_for
-from hw_bridge.topology import load_topology
+from hw_bridge.topology import Topology, load_topology
 from models.controller_model import build_controller_model
 
 
-def run(seconds: float, paced: bool, lockstep: bool, cm) -> None:
+@contextmanager
+def bridge(lockstep: bool) -> Iterator[tuple[Topology, SimWorld, StandIn, CanMaster]]:
+    """Master and stand-in on the sim topology, the robot on the flat, every drive enabled."""
     topo = load_topology("sim")
     world = world_for(topo, "flat")
     with StandIn(topo, world) as standin, CanMaster(topo) as master:
         master.enable(Group.ALL)
         if lockstep:
             master.idle = standin.lockstep()
+        yield topo, world, standin, master
+
+
+class FixedCommand:
+    """A core for ControlLoop that commands the same torques every tick: the loop times the bridge alone."""
+
+    def __init__(self, command: DriveCommand) -> None:
+        self.command = command
+
+    def estimate(self, _fb) -> None:
+        return None
+
+    def control(self, _fb, _est) -> tuple[DriveCommand, None]:
+        return self.command, None
+
+
+def run(seconds: float, paced: bool, lockstep: bool, cm) -> None:
+    with bridge(lockstep) as (topo, world, standin, master):
         box = IntentBox()
         box.update(upper_body_enabled=True, base_enabled=True)
         core = ControlCore(cm, topo.period_s, box, world.data.qpos[0:3].copy())
@@ -78,28 +101,18 @@ def run(seconds: float, paced: bool, lockstep: bool, cm) -> None:
 
 def bridge_alone(seconds: float) -> None:
     """Master and stand-in in lockstep, unpaced, a fixed command (zero torque, every drive enabled)."""
-    topo = load_topology("sim")
-    world = world_for(topo, "flat")
-    with StandIn(topo, world) as standin, CanMaster(topo) as master:
-        master.enable(Group.ALL)
-        master.idle = standin.lockstep()
-        command = DriveCommand(torque=np.zeros(12), enable=np.ones(12, bool))
-        for _ in range(300):
-            master.read()
-            master.write(command)
+    with bridge(lockstep=True) as (topo, _world, standin, master):
+        core = FixedCommand(DriveCommand(torque=np.zeros(12), enable=np.ones(12, bool)))
+        ControlLoop(master, core, topo.period_s, paced=False).run(300)
         ticks = round(seconds / topo.period_s)
-        durations = np.empty(ticks)
-        for k in range(ticks):
-            t0 = time.perf_counter()
-            master.read()
-            master.write(command)
-            durations[k] = time.perf_counter() - t0
-        c50, c99 = np.percentile(standin.stats().cycle_s[-ticks:] * 1e6, [50, 99])
-    p50, p99 = np.percentile(durations * 1e6, [50, 99])
+        stats = ControlLoop(master, core, topo.period_s, paced=False).run(ticks)
+        s50, s99 = np.percentile(standin.stats().cycle_s[-ticks:] * 1e6, [50, 99])
+    cycle = stats.phases["write"]  # the whole cycle: RPDOs, SYNCs, the stand-in's step, the feedback
+    c50, c99 = 1e6 * cycle.median_s, 1e6 * cycle.p99_s
     print(f"bridge alone (no control step), unpaced, stand-in served by the master: {ticks} ticks")
-    print(f"  cycle:                               median {p50:5.0f} us   p99 {p99:5.0f} us")
-    print(f"  stand-in's cycle (physics included): median {c50:5.0f} us   p99 {c99:5.0f} us")
-    print(f"  rate:                                {ticks / durations.sum():.0f} Hz")
+    print(f"  cycle:                               median {c50:5.0f} us   p99 {c99:5.0f} us")
+    print(f"  stand-in's cycle (physics included): median {s50:5.0f} us   p99 {s99:5.0f} us")
+    print(f"  rate:                                {ticks / stats.wall_s:.0f} Hz")
 
 
 def main() -> None:

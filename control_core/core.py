@@ -383,11 +383,12 @@ class ControlCore:
             damping = max(intent.base_damping, LEAD_DAMPING) if guide else intent.base_damping
             base_heading = (heading.kp, heading.kv) if guide else (0.0, intent.base_damping)
             hand, posture = intent.hand_gains, intent.posture_gains
+            world_hand = (GOAL_HAND_GAINS[0] * hand.kp, GOAL_HAND_GAINS[1] * hand.kv)  # goal mode's hand
             settled = True
             for owner, name, (kp, kv) in (
                 (self.com, "gains", com),
                 (self.guide, "gains", (hand.kp, hand.kv)),
-                (self.world_hand, "gains", (GOAL_HAND_GAINS[0] * hand.kp, GOAL_HAND_GAINS[1] * hand.kv)),
+                (self.world_hand, "gains", world_hand),
                 (self.posture, "gains", (posture.kp, posture.kv)),
                 (self.heading, "gains", (heading.kp, heading.kv)),
                 (self.base, "gains", (PARK_KP if self._parked else 0.0, damping)),
