@@ -58,6 +58,7 @@ from control_core.tasks import (
     HeadingTask,
     PostureTask,
 )
+from control_core.tilt_rate import TiltRate
 from models.controller_model import ControllerModel
 
 ENABLE_RAMP_S = 0.3
@@ -111,12 +112,16 @@ GAIN_TAU_S = 0.05
 # The hand-force estimate's low-pass (control_core.hand_force): slow enough to leave the roller
 # bumps (7-16 Hz at walking speed) out, fast enough for an operator's pull.
 HAND_FORCE_CUTOFF_HZ = 5.0
-# The terrain's tilt rate for the COM task (ComTask.tilt_rate): the IMU's roll and pitch rate
-# low-passed at TILT_CUTOFF_HZ (a slope change under the wheels takes about a second; the base
-# rocks on its rollers at 7-16 Hz), and faded out as the smallest predicted wheel load falls from
-# TILT_LOAD_N[1] to TILT_LOAD_N[0]: over a lifting wheel the base tilts because it is tipping, and
-# fed back, that tilt drove the wheel further up (seen: slope-guide tipped on the way down).
-TILT_CUTOFF_HZ = 1.0
+# The terrain's tilt rate for the COM task (ComTask.tilt_rate): the IMU's roll and pitch rate through
+# control_core.tilt_rate's pair of low passes at TILT_CUTOFF_HZ (slow, fast), and faded out as the
+# smallest predicted wheel load falls from TILT_LOAD_N[1] to TILT_LOAD_N[0]: over a lifting wheel the
+# base tilts because it is tipping, and fed back, that tilt drove the wheel further up (seen:
+# slope-guide tipped on the way down). Led by the hand the rate follows the end of a slope change
+# (the smaller of the two): slope-guide's COM maximum through the bridge, four starts, 0.35 m/s:
+# 4.95 -> 4.32 mm; 0.7 m/s: 9.9-10.4 -> 8.4-9.0 mm. In goal mode the slow one alone: there the
+# same rate raised slope-goal's COM maximum from 4.62 to 5.08-5.13 mm (fast 10 or 20 Hz), at the
+# end of the front wheel's pitch change going up.
+TILT_CUTOFF_HZ = (1.0, 10.0)
 TILT_LOAD_N = (40.0, 100.0)
 FAULT_HOLD_S = 0.05
 # Traction: a wheel the odometry finds slipping (control_core.odometry; lifted, it spins freely under
@@ -197,8 +202,7 @@ class ControlCore:
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
         )
-        self._tilt_weight = 1.0 - math.exp(-2.0 * math.pi * TILT_CUTOFF_HZ * dt)
-        self._tilt = np.zeros(2)
+        self._tilt = TiltRate(dt, *TILT_CUTOFF_HZ)
         self._glide = 1.0 - math.exp(-dt / GAIN_TAU_S)  # first-order weight a tick, gains and goal rates
         self._settled_gains: tuple | None = None  # the targets every gain has reached (_glide_gains)
         self._stopped = False
@@ -431,11 +435,11 @@ class ControlCore:
 
     def _observe_tilt(self, fb: BusFeedback) -> None:
         """The terrain's tilt rate for the COM task, faded out over a lightly loaded wheel (TILT_LOAD_N)."""
-        self._tilt += self._tilt_weight * (fb.imu_gyro[:2] - self._tilt)
+        tilt = self._tilt.update(fb.imu_gyro[:2], follow_ends=self._hand_mode is HandMode.GUIDE)
         low, high = TILT_LOAD_N
         fade = min(1.0, max(0.0, (self.controller.least_wheel_load - low) / (high - low)))
         # Where the support guard holds the references back, the tilt term is held back as much.
-        self.com.tilt_rate = (fade * self.controller.support_scale) * self._tilt
+        self.com.tilt_rate = (fade * self.controller.support_scale) * tilt
 
     def _observe_hand_force(self, fb: BusFeedback, intent: Intent) -> None:
         """The operator's pull, estimated while the whole-body law drives a free base, into this tick's model."""

@@ -1,0 +1,59 @@
+"""The terrain's tilt rate from the IMU gyro, for the COM task's damping (ComTask.tilt_rate).
+
+Where the floor's slope changes under the wheels, the base rolls or pitches at a rate the
+contact model holds at zero. The gyro reads it, and also the base's rocking on its omni
+wheels' rollers (7-16 Hz at walking speed), which is not the terrain's. One low pass cannot
+tell them apart without lag: at 1 Hz it leaves the rocking out, but lags the end of a slope
+change by ~0.2 s (at the ramp's foot, led down at 0.7 m/s, it still read 0.15 rad/s after the
+base had levelled, and the damping drove the COM 10 mm ahead of the support); at 10 Hz it
+follows the end, but passes the rocking into the torques (three times the torque chatter, and
+through the CAN bridge's one-cycle delay a run in which both rear wheels lifted).
+
+So two first-order low passes run side by side, and per axis the rate is the one of smaller
+magnitude, zero where they disagree in sign (a "minmod"): through a steady slope change the
+two agree; where it ends, the fast one drops and is taken; the rocking around a steady rate
+only ever lowers it, and around zero it passes neither. (The core asks for it led by the
+hand only: control_core.core.TILT_CUTOFF_HZ says why.)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from control_core.errors import ConfigError
+
+
+class TiltRate:
+    """Roll and pitch rate (2,) rad/s, base axes, from the gyro's first two components."""
+
+    def __init__(self, dt: float, slow_hz: float, fast_hz: float) -> None:
+        for name, hz in (("slow_hz", slow_hz), ("fast_hz", fast_hz)):
+            if not (math.isfinite(hz) and 0.0 < hz < 0.5 / dt):
+                raise ConfigError(f"tilt rate {name}", hz, f"a frequency in (0, {0.5 / dt:g}) Hz")
+        if not slow_hz < fast_hz:
+            raise ConfigError("tilt rate slow_hz", slow_hz, f"below fast_hz = {fast_hz:g} Hz")
+        self._slow_weight = 1.0 - math.exp(-2.0 * math.pi * slow_hz * dt)
+        self._fast_weight = 1.0 - math.exp(-2.0 * math.pi * fast_hz * dt)
+        self._slow = np.zeros(2)
+        self._fast = np.zeros(2)
+
+    def update(self, gyro_xy: np.ndarray, follow_ends: bool = True) -> np.ndarray:
+        """The rate (2,) rad/s after one more gyro reading (2,) rad/s; a new array.
+
+        follow_ends: False gives the slow low pass alone (both keep running, so either can be
+        asked for at the next tick)."""
+        self._slow += self._slow_weight * (gyro_xy - self._slow)
+        self._fast += self._fast_weight * (gyro_xy - self._fast)
+        if not follow_ends:
+            return self._slow.copy()
+        (s0, s1), (f0, f1) = self._slow.tolist(), self._fast.tolist()
+        return np.array([_minmod(s0, f0), _minmod(s1, f1)])
+
+
+def _minmod(a: float, b: float) -> float:
+    """The one of a, b smaller in magnitude; zero where their signs differ."""
+    if a * b <= 0.0:
+        return 0.0
+    return a if abs(a) < abs(b) else b
