@@ -117,11 +117,13 @@ HAND_FORCE_CUTOFF_HZ = 5.0
 # smallest predicted wheel load falls from TILT_LOAD_N[1] to TILT_LOAD_N[0]: over a lifting wheel the
 # base tilts because it is tipping, and fed back, that tilt drove the wheel further up (seen:
 # slope-guide tipped on the way down). Led by the hand the rate follows the end of a slope change
-# (the smaller of the two): slope-guide's COM maximum through the bridge, four starts, 0.35 m/s:
-# 4.95 -> 4.32 mm; 0.7 m/s: 9.9-10.4 -> 8.4-9.0 mm. In goal mode the slow one alone: there the
-# same rate raised slope-goal's COM maximum from 4.62 to 5.08-5.13 mm (fast 10 or 20 Hz), at the
-# end of the front wheel's pitch change going up.
-TILT_CUTOFF_HZ = (1.0, 10.0)
+# (the smaller of the two). slope-guide's COM maximum, four starts each, through the bridge / direct,
+# with the 1 Hz one alone: 4.95 / 4.97-4.98 mm at 0.35 m/s, 9.9-10.4 / 9.95-10.4 mm at 0.7 m/s; with
+# the pair at 1 and 10 Hz: 4.32-4.33 / 4.35-4.36 mm, 8.4-9.0 / 9.1-11.3 mm; at 1 and 20 Hz: 4.29-4.31
+# / 4.31-4.32 mm, 7.9-9.2 / 7.8-8.0 mm. In goal mode the slow one alone: there the pair raised
+# slope-goal's COM maximum from 4.62 to 5.08-5.13 mm (fast 10 or 20 Hz), at the end of the front
+# wheel's pitch change going up.
+TILT_CUTOFF_HZ = (1.0, 20.0)
 TILT_LOAD_N = (40.0, 100.0)
 FAULT_HOLD_S = 0.05
 # Traction: a wheel the odometry finds slipping (control_core.odometry; lifted, it spins freely under

@@ -7,7 +7,9 @@ tell them apart without lag: at 1 Hz it leaves the rocking out, but lags the end
 change by ~0.2 s (at the ramp's foot, led down at 0.7 m/s, it still read 0.15 rad/s after the
 base had levelled, and the damping drove the COM 10 mm ahead of the support); at 10 Hz it
 follows the end, but passes the rocking into the torques (three times the torque chatter, and
-through the CAN bridge's one-cycle delay a run in which both rear wheels lifted).
+through the CAN bridge's one-cycle delay a run in which both rear wheels lifted). (A second-order
+Butterworth at 3-5 Hz, less lag for as much attenuation, did worse than either: its phase lag
+falls in the balance loop's band, and a wheel lifted at 0.35 m/s.)
 
 So two first-order low passes run side by side, and per axis the rate is the one of smaller
 magnitude, zero where they disagree in sign (a "minmod"): through a steady slope change the
