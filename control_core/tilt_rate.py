@@ -11,7 +11,8 @@ through the CAN bridge's one-cycle delay a run in which both rear wheels lifted)
 Butterworth at 3-5 Hz, less lag for as much attenuation, did worse than either: its phase lag
 falls in the balance loop's band, and a wheel lifted at 0.35 m/s.)
 
-So two first-order low passes run side by side, and per axis the rate is the one of smaller
+So two first-order low passes run side by side (the core's at 1 and 20 Hz:
+control_core.core.TILT_CUTOFF_HZ), and per axis the rate is the one of smaller
 magnitude, zero where they disagree in sign (a "minmod"): through a steady slope change the
 two agree; where it ends, the fast one drops and is taken; the rocking around a steady rate
 only ever lowers it, and around zero it passes neither. (The core asks for it led by the
