@@ -109,10 +109,12 @@ class WholeBodyController:
         self._hierarchy = Hierarchy(constraints.n_act, RANK_RTOL)
 
     def reset(self) -> None:
-        """Forget the time history (Phi_dot) and the held torque, e.g. after re-enabling."""
+        """Forget the time history (Phi_dot), the held torque and the support guard's last weight and
+        load, e.g. after re-enabling."""
         self._hierarchy.forget()
         self._last_tau[:] = 0.0
         self.least_wheel_load = math.inf
+        self.support_scale = 1.0
 
     def compute(self) -> ControlOutput:
         """Torques for the current (already updated) dynamics and constraints.

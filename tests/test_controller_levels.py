@@ -34,6 +34,10 @@ def test_support_guard_keeps_every_wheel_loaded(controller_model):
     acc = state.jacobian @ qddot + state.drift
     ref = guarded.levels[0].reference
     assert np.allclose(acc, guarded.support_scale * ref, atol=1e-6)
+    # A reset (the law switched off) forgets the guard's weight with the rest: the core scales the
+    # COM task's tilt term by it before the first tick of the next enabling.
+    s.ctrl.reset()
+    assert s.ctrl.support_scale == 1.0 and s.ctrl.least_wheel_load == np.inf
 
 
 def test_load_swing_limit_bounds_what_the_references_take_off_a_wheel(controller_model):
