@@ -437,7 +437,8 @@ class ControlCore:
 
     def _observe_tilt(self, fb: BusFeedback) -> None:
         """The terrain's tilt rate for the COM task, faded out over a lightly loaded wheel (TILT_LOAD_N)."""
-        tilt = self._tilt.update(fb.imu_gyro[:2], follow_ends=self._hand_mode is HandMode.GUIDE)
+        # This tick's mode (the tasks switch to it in control()).
+        tilt = self._tilt.update(fb.imu_gyro[:2], follow_ends=self._intent.hand_mode is HandMode.GUIDE)
         low, high = TILT_LOAD_N
         fade = min(1.0, max(0.0, (self.controller.least_wheel_load - low) / (high - low)))
         # Where the support guard holds the references back, the tilt term is held back as much.

@@ -14,8 +14,10 @@ falls in the balance loop's band, and a wheel lifted at 0.35 m/s.)
 So two first-order low passes run side by side (the core's at 1 and 20 Hz:
 control_core.core.TILT_CUTOFF_HZ), and per axis the rate is the one of smaller
 magnitude, zero where they disagree in sign (a "minmod"): through a steady slope change the
-two agree; where it ends, the fast one drops and is taken; the rocking around a steady rate
-only ever lowers it, and around zero it passes neither. (The core asks for it led by the
+two agree; where it ends, the fast one drops and is taken; rocking around a steady rate only
+ever lowers it (its mean too: 0.2 rad/s with 0.1 rad/s of 10 Hz rocking reads 0.17 on
+average), and around zero no more of it passes than through the slow one, and none where the
+two disagree in sign. (The core asks for it led by the
 hand only: control_core.core.TILT_CUTOFF_HZ says why.)
 """
 

@@ -24,7 +24,7 @@ from workstation.scenarios import (
 # Led by the hand over this transition the controller meets the balance bounds (COM <= 5 mm, every
 # wheel loaded throughout): measured COM error max 4.6 mm, rms 1.4 mm, every wheel >= 33.5 N, wheel slip rms
 # 0.002 m/s (with the single 1 Hz tilt rate of before control_core.tilt_rate: 4.6 mm, rms 1.9 mm, >= 20.6 N).
-# Then, with the heading held at 0.7 Hz (gains 20 / 9; it swung +-3 deg under the pull, and the grip's
+# Earlier, with the heading held at 0.7 Hz (gains 20 / 9; it swung +-3 deg under the pull, and the grip's
 # lateral pull rocked the COM) this test failed: COM max 5.03 mm, and 16.4 deg of heading in goal mode below.
 # Earlier controllers: 9.6 mm, a wheel unloaded for 0.144 s, slip rms 0.025 m/s (0.081 m/s with the slipping
 # wheel taken as rolling and driven: the odometry's threshold set out of reach).
