@@ -49,6 +49,8 @@ from control_core.hand_force import HandForceObserver
 from control_core.intent import HandMode, Intent, IntentBox
 from control_core.linalg import all_finite
 from control_core.tasks import (
+    MAX_KP,
+    MAX_KV,
     NOMINAL_POSTURE,
     BaseTask,
     ComTask,
@@ -149,6 +151,13 @@ def _glided(gains: Gains, kp: float, kv: float, alpha: float) -> Gains:
     if abs(gains.kp - kp) <= 1e-9 * (1.0 + abs(kp)) and abs(gains.kv - kv) <= 1e-9 * (1.0 + abs(kv)):
         return Gains(kp, kv)
     return Gains(gains.kp + alpha * (kp - gains.kp), gains.kv + alpha * (kv - gains.kv))
+
+
+def _scaled(gains: Gains, factors: tuple[float, float]) -> tuple[float, float]:
+    """(kp, kv) of gains times factors, capped at what a task accepts: an operator's valid gain scaled
+    past the cap would otherwise be refused by the task in the middle of a tick (seen: COM kp 80000, led
+    by the hand, 1.5 times: ConfigError after 89 ticks, which stopped the loop)."""
+    return min(factors[0] * gains.kp, MAX_KP), min(factors[1] * gains.kv, MAX_KV)
 
 
 def feedback_is_sane(fb: BusFeedback) -> bool:
@@ -381,7 +390,7 @@ class ControlCore:
         if key != self._settled_gains:
             com, heading = intent.com_gains, intent.heading_gains
             if guide:  # led by the hand: a stiffer, less damped COM (LEAD_COM_GAINS)
-                com = (LEAD_COM_GAINS[0] * com.kp, LEAD_COM_GAINS[1] * com.kv)
+                com = _scaled(com, LEAD_COM_GAINS)
             else:
                 com = (com.kp, com.kv)
             # A base led by the hand damps its translation toward the lead's velocity goal at least
@@ -389,7 +398,7 @@ class ControlCore:
             damping = max(intent.base_damping, LEAD_DAMPING) if guide else intent.base_damping
             base_heading = (heading.kp, heading.kv) if guide else (0.0, intent.base_damping)
             hand, posture = intent.hand_gains, intent.posture_gains
-            world_hand = (GOAL_HAND_GAINS[0] * hand.kp, GOAL_HAND_GAINS[1] * hand.kv)  # goal mode's hand
+            world_hand = _scaled(hand, GOAL_HAND_GAINS)  # goal mode's hand
             settled = True
             for owner, name, (kp, kv) in (
                 (self.com, "gains", com),

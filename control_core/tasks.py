@@ -36,15 +36,18 @@ class TaskState(NamedTuple):
     drift: np.ndarray
 
 
+MAX_KP, MAX_KV = 1e5, 1e3  # 1/s^2, 1/s: the largest gains a task accepts
+
+
 @dataclass(frozen=True)
 class Gains:
-    """PD gains of a task: kp (1/s^2) and kv (1/s), both finite and >= 0."""
+    """PD gains of a task: kp (1/s^2) in [0, MAX_KP] and kv (1/s) in [0, MAX_KV], finite."""
 
     kp: float
     kv: float
 
     def __post_init__(self) -> None:
-        for name, value, top in (("kp", self.kp, 1e5), ("kv", self.kv, 1e3)):
+        for name, value, top in (("kp", self.kp, MAX_KP), ("kv", self.kv, MAX_KV)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= top):
                 raise ConfigError(f"gain {name}", value, f"a finite number in [0, {top:g}]")
 

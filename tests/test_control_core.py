@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from control_core.core import FAULT_HOLD_S, GOAL_JUMP_SPEED, GOAL_SPEED, LEAD_COM_GAINS, ControlCore
+from control_core.core import FAULT_HOLD_S, GOAL_HAND_GAINS, GOAL_JUMP_SPEED, GOAL_SPEED, LEAD_COM_GAINS, ControlCore
 from control_core.errors import ConfigError
 from control_core.intent import HandMode, IntentBox
 from control_core.linalg import all_finite
-from control_core.tasks import Gains
+from control_core.tasks import MAX_KP, MAX_KV, Gains
 from hw_bridge.direct import DirectBackend
 from hw_bridge.sim_world import SimWorld
 from models.joint_servo import BaseTwist, JointServo
@@ -97,6 +97,21 @@ def test_gain_and_goal_changes_take_effect_without_a_torque_jump(standing):
     assert core.com.gains.kp == pytest.approx(60.0 * LEAD_COM_GAINS[0], rel=0.01), "gains reach their new values"
     # The hand goal moves toward its target at the goal speed, not at once.
     assert np.linalg.norm(core.guide.goal - start_goal) == pytest.approx(GOAL_SPEED * 0.3, rel=1e-6)
+
+
+def test_the_largest_accepted_gains_run_scaled_in_every_mode(standing):
+    """An operator's gains at the top of the accepted range keep the loop ticking, led by the hand (COM
+    scaled up by LEAD_COM_GAINS, capped at the tasks' limits) and in goal mode."""
+    _, backend, box, core, _ = standing
+    box.update(com_gains=Gains(MAX_KP, MAX_KV), hand_gains=Gains(MAX_KP, MAX_KV))
+    for _ in range(1500):  # the glide snaps onto its targets within about a second
+        step(core, backend)
+    assert core.com.gains == Gains(MAX_KP, LEAD_COM_GAINS[1] * MAX_KV)
+    box.update(hand_mode=HandMode.GOAL)
+    for _ in range(1500):
+        step(core, backend)
+    assert core.com.gains == Gains(MAX_KP, MAX_KV)
+    assert core.world_hand.gains == Gains(GOAL_HAND_GAINS[0] * MAX_KP, GOAL_HAND_GAINS[1] * MAX_KV)
 
 
 def test_mode_switch_is_bumpless(standing):
