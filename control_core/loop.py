@@ -5,10 +5,16 @@ Deadlines are t0 + k T. A tick that overruns skips the deadlines it missed
 late commands. Unpaced, the loop runs back to back (headless runs, tests): the
 simulated backend's SYNC is then the only clock, and runs are deterministic.
 Per-phase durations are kept in a ring buffer for LoopStats.
+
+A tick that raises ends the loop, and the loop's last act is a command that disables every
+drive (zero torque, the brakes and dynamic braking hold the robot): in a thread the exception
+would otherwise end the ticks while the bus master's heartbeat, sent from its own thread, keeps
+the drives on their last torque. The exception is kept in `failure` and raised again.
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -16,11 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_core.backend import Backend
+from control_core.backend import Backend, DriveCommand
 from control_core.core import ControlCore, TickReport
 from control_core.errors import ConfigError
 
 PHASES = ("read", "estimate", "control", "write")
+N_DRIVES = 12  # a DriveCommand's length (control_core.backend)
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,7 @@ class ControlLoop:
         self._wall = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self.failure: BaseException | None = None  # what ended the last run, if a tick raised
 
     def tick(self) -> TickReport:
         t0 = time.perf_counter()
@@ -94,22 +102,35 @@ class ControlLoop:
         start = time.perf_counter()
         deadline = start
         done = 0
-        while not self._stop.is_set() and (ticks is None or done < ticks):
-            self.tick()
-            done += 1
-            if self.paced:
-                deadline += self.period_s
-                now = time.perf_counter()
-                if now > deadline:
-                    skipped = int((now - deadline) // self.period_s) + 1
-                    self.missed += skipped
-                    deadline += skipped * self.period_s
-                # Sleep most of the way, then spin: sleep() alone overshoots by ~0.1 ms.
-                while (remaining := deadline - time.perf_counter()) > 0:
-                    if remaining > 2e-4:
-                        time.sleep(remaining - 1.5e-4)
-        self._wall += time.perf_counter() - start
+        self.failure = None
+        try:
+            while not self._stop.is_set() and (ticks is None or done < ticks):
+                self.tick()
+                done += 1
+                if self.paced:
+                    deadline += self.period_s
+                    now = time.perf_counter()
+                    if now > deadline:
+                        skipped = int((now - deadline) // self.period_s) + 1
+                        self.missed += skipped
+                        deadline += skipped * self.period_s
+                    # Sleep most of the way, then spin: sleep() alone overshoots by ~0.1 ms.
+                    while (remaining := deadline - time.perf_counter()) > 0:
+                        if remaining > 2e-4:
+                            time.sleep(remaining - 1.5e-4)
+        except BaseException as exc:
+            self.failure = exc
+            self._disable_all()
+            raise
+        finally:
+            self._wall += time.perf_counter() - start
         return self.stats()
+
+    def _disable_all(self) -> None:
+        """After a failed tick: every drive disabled at zero torque, if the backend still takes it."""
+        # The tick's exception is the one to report: a backend that fails here too has nothing more to give.
+        with contextlib.suppress(Exception):
+            self.backend.write(DriveCommand(np.zeros(N_DRIVES), np.zeros(N_DRIVES, bool)))
 
     def start(self) -> None:
         """Run in a background thread until stop()."""

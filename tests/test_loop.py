@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -81,3 +82,45 @@ def test_loop_in_a_thread_stops_cleanly():
 def test_bad_period_is_refused():
     with pytest.raises(ConfigError, match="period_s"):
         ControlLoop(RecordingBackend(), SlowOnceCore(), 0.0)
+
+
+class FailingCore(SlowOnceCore):
+    """A control core whose third tick raises (a bug, a refused value), its others enable every drive."""
+
+    def control(self, fb, est):
+        self.ticks += 1
+        if self.ticks == 3:
+            raise RuntimeError("tick 3 failed")
+        return DriveCommand(np.ones(12), np.ones(12, bool)), None
+
+
+class CommandRecordingBackend(RecordingBackend):
+    def __init__(self) -> None:
+        super().__init__()
+        self.commands: list[DriveCommand] = []
+
+    def write(self, command: DriveCommand) -> None:
+        super().write(command)
+        self.commands.append(command)
+
+
+def test_a_failing_tick_disables_every_drive_and_is_raised():
+    backend = CommandRecordingBackend()
+    loop = ControlLoop(backend, FailingCore(), PERIOD, paced=False)
+    with pytest.raises(RuntimeError, match="tick 3"):
+        loop.run(ticks=10)
+    assert len(backend.commands) == 3, "two ticks, then the disabling command"
+    last = backend.commands[-1]
+    assert not last.enable.any() and not last.torque.any()
+    assert isinstance(loop.failure, RuntimeError)
+
+
+def test_a_failing_tick_in_a_thread_disables_every_drive_and_is_kept(monkeypatch):
+    monkeypatch.setattr(threading, "excepthook", lambda args: None)  # the test reads it from loop.failure
+    backend = CommandRecordingBackend()
+    loop = ControlLoop(backend, FailingCore(), PERIOD, paced=True)
+    loop.start()
+    time.sleep(20 * PERIOD)
+    loop.stop()
+    assert isinstance(loop.failure, RuntimeError)
+    assert len(backend.commands) == 3 and not backend.commands[-1].enable.any()
