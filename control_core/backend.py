@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models.mjcf_builder import ACTUATED_JOINTS
+
 
 @dataclass(frozen=True)
 class BusFeedback:
@@ -51,6 +53,12 @@ class DriveCommand:
 
     torque: np.ndarray
     enable: np.ndarray
+
+    @classmethod
+    def disabled(cls) -> DriveCommand:
+        """Every drive disabled at zero torque: the brakes and dynamic braking hold the robot."""
+        n = len(ACTUATED_JOINTS)
+        return cls(np.zeros(n), np.zeros(n, bool))
 
 
 class Backend(ABC):

@@ -27,7 +27,6 @@ from control_core.core import ControlCore, TickReport
 from control_core.errors import ConfigError
 
 PHASES = ("read", "estimate", "control", "write")
-N_DRIVES = 12  # a DriveCommand's length (control_core.backend)
 
 
 @dataclass(frozen=True)
@@ -130,7 +129,7 @@ class ControlLoop:
         """After a failed tick: every drive disabled at zero torque, if the backend still takes it."""
         # The tick's exception is the one to report: a backend that fails here too has nothing more to give.
         with contextlib.suppress(Exception):
-            self.backend.write(DriveCommand(np.zeros(N_DRIVES), np.zeros(N_DRIVES, bool)))
+            self.backend.write(DriveCommand.disabled())
 
     def start(self) -> None:
         """Run in a background thread until stop()."""

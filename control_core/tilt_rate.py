@@ -11,14 +11,13 @@ through the CAN bridge's one-cycle delay a run in which both rear wheels lifted)
 Butterworth at 3-5 Hz, less lag for as much attenuation, did worse than either: its phase lag
 falls in the balance loop's band, and a wheel lifted at 0.35 m/s.)
 
-So two first-order low passes run side by side (the core's at 1 and 20 Hz:
-control_core.core.TILT_CUTOFF_HZ), and per axis the rate is the one of smaller
+So two first-order low passes run side by side, and per axis the rate is the one of smaller
 magnitude, zero where they disagree in sign (a "minmod"): through a steady slope change the
 two agree; where it ends, the fast one drops and is taken; rocking around a steady rate only
 ever lowers it (its mean too: 0.2 rad/s with 0.1 rad/s of 10 Hz rocking reads 0.17 on
 average), and around zero no more of it passes than through the slow one, and none where the
-two disagree in sign. (The core asks for it led by the
-hand only: control_core.core.TILT_CUTOFF_HZ says why.)
+two disagree in sign. control_core.core.TILT_CUTOFF_HZ gives the core's cutoffs (1 and 20 Hz)
+and why it asks for the pair led by the hand only.
 """
 
 from __future__ import annotations
@@ -41,20 +40,23 @@ class TiltRate:
             raise ConfigError("tilt rate slow_hz", slow_hz, f"below fast_hz = {fast_hz:g} Hz")
         self._slow_weight = 1.0 - math.exp(-2.0 * math.pi * slow_hz * dt)
         self._fast_weight = 1.0 - math.exp(-2.0 * math.pi * fast_hz * dt)
-        self._slow = np.zeros(2)
-        self._fast = np.zeros(2)
+        # In floats: at two entries numpy's calls cost more than the arithmetic (1 kHz path).
+        self._slow = (0.0, 0.0)
+        self._fast = (0.0, 0.0)
 
     def update(self, gyro_xy: np.ndarray, follow_ends: bool = True) -> np.ndarray:
         """The rate (2,) rad/s after one more gyro reading (2,) rad/s; a new array.
 
         follow_ends: False gives the slow low pass alone (both keep running, so either can be
         asked for at the next tick)."""
-        self._slow += self._slow_weight * (gyro_xy - self._slow)
-        self._fast += self._fast_weight * (gyro_xy - self._fast)
+        g0, g1 = gyro_xy.tolist()
+        (s0, s1), (f0, f1), ws, wf = self._slow, self._fast, self._slow_weight, self._fast_weight
+        s0, s1 = s0 + ws * (g0 - s0), s1 + ws * (g1 - s1)
+        f0, f1 = f0 + wf * (g0 - f0), f1 + wf * (g1 - f1)
+        self._slow, self._fast = (s0, s1), (f0, f1)
         if not follow_ends:
-            return self._slow.copy()
-        (s0, s1), (f0, f1) = self._slow.tolist(), self._fast.tolist()
-        return np.array([_minmod(s0, f0), _minmod(s1, f1)])
+            return np.array((s0, s1))
+        return np.array((_minmod(s0, f0), _minmod(s1, f1)))
 
 
 def _minmod(a: float, b: float) -> float:
