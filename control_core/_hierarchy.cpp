@@ -7,8 +7,9 @@
 // measures it). Everything stays in fixed-capacity, stack-allocated Eigen
 // matrices: no allocation on the 1 kHz path.
 //
-// The Python side keeps what is not arithmetic: the tasks and their references run between
-// the two calls of a level. The posture's self-motion law is here (one implementation, which
+// The Python side keeps what is not arithmetic: the tasks and their references, which depend on
+// each level's coordinate and rate only, run between the two calls of a tick. The posture's
+// self-motion law, which needs its level's projector, is here (one implementation, which
 // control_core.posture.self_motion_acceleration calls too).
 //
 //   h = Hierarchy(n_act, rank_rtol)
@@ -16,14 +17,18 @@
 //     jacobians: per level J_k (dim_k, nv), drifts: per level Jdot_k v (dim_k,); the levels' rows are
 //     stacked (rows in all), J* = J G, their rates J v written to xdot_out, and the three torque
 //     columns' biases J* c - Jdot v formed (c: control_core.constraints' bias_columns)
-//   per level:  rank = h.project(dim, threshold, projector_out or None)
-//               (or, for the posture: rank = h.project_self_motion(dim, threshold, error, xdot, kp, kv, ke,
-//               dt, a_out), whose reference is the self-motion law, Phi_dot from the last tick's Phi)
-//               h.apply(a_ref (dim,), yields, last)
-//   h.columns(out (n, 3))
+//   ranks = h.solve(levels, a_ref (rows,), cols_out (n, 3), self_motion, projectors)
+//     levels: per level (dim, threshold, yields), in priority order, covering the stacked rows;
+//     a_ref: the levels' references, stacked; self_motion: None, or (level, error (dim,), kp, kv, ke,
+//     dt) for a level whose reference is the self-motion law (Phi_dot from the last tick's Phi),
+//     written into that level's rows of a_ref; projectors: None, or per level a (dim, dim) output for
+//     the projector onto its kept range. cols_out: the law's torque, the hold torque and the hold
+//     without the external force (control_core.controller); ranks: a tuple, one per level.
 //
+// One call for the whole loop: through one call per level and step, the calls' parsing cost more
+// than their arithmetic.
 // Arrays are C-contiguous float64 (yields: False, True, or a (dim,) bool array);
-// anything else is refused with a TypeError naming the argument.
+// anything else is refused with a TypeError naming the argument, before anything is computed.
 
 #include "_buffer.hpp"
 
@@ -54,10 +59,10 @@ struct HierarchyObject {
   bool has_null;     // false above the first level: N*_prec = I
   Mat<kMaxRows, kMaxActuated> j, j_phi;
   Mat<kMaxRows, 3> biases;
-  Eigen::Matrix<double, kMaxRows, 1> sizes;
+  Eigen::Matrix<double, kMaxRows, 1> sizes, xdot;  // per stacked row: its size (start()) and its rate J v
   Mat<kMaxActuated, kMaxActuated> phi, null;
   Mat<kMaxActuated, 3> cols;
-  // The current level, between project() and apply().
+  // The current level of solve().
   int dim;
   Mat<kMaxActuated, kMaxActuated> j_prec;  // (dim, n)
   Mat<kMaxActuated, kMaxActuated> phi_jt;  // (n, dim)
@@ -84,6 +89,7 @@ int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
   new (&self->j_phi) decltype(self->j_phi)();
   new (&self->biases) decltype(self->biases)();
   new (&self->sizes) decltype(self->sizes)();
+  new (&self->xdot) decltype(self->xdot)();
   new (&self->phi) decltype(self->phi)();
   new (&self->null) decltype(self->null)();
   new (&self->cols) decltype(self->cols)();
@@ -159,7 +165,8 @@ PyObject* hierarchy_start(HierarchyObject* self, PyObject* args) {
   }
   if (!xb.get(xdot_obj, "xdot_out", rows, 1, true)) return nullptr;
   const Eigen::Map<const Eigen::VectorXd> v(vb.data(), nv);
-  Eigen::Map<Eigen::VectorXd>(xb.data(), rows).noalias() = stacked.topRows(rows) * v;
+  self->xdot.head(rows).noalias() = stacked.topRows(rows) * v;
+  Eigen::Map<Eigen::VectorXd>(xb.data(), rows) = self->xdot.head(rows);
   self->rows = static_cast<int>(rows);
   self->j.noalias() = stacked.topRows(rows) * RowMap(gb.data(), nv, n);
   self->phi = RowMap(pb.data(), n, n);
@@ -168,20 +175,7 @@ PyObject* hierarchy_start(HierarchyObject* self, PyObject* args) {
   self->j_phi.noalias() = self->j * self->phi;
   // trace(J*_k phi* J*_k^T) per row: the size of each level before projection (tells round-off from room).
   self->sizes.head(rows) = self->j_phi.cwiseProduct(self->j).rowwise().sum();
-  self->cols.setZero(n, 3);
-  self->row = 0;
-  self->dim = 0;
-  self->has_null = false;
   Py_RETURN_NONE;
-}
-
-bool check_level(HierarchyObject* self, int dim) {
-  if (dim < 1 || dim > self->n || self->row + dim > self->rows) {
-    PyErr_Format(PyExc_ValueError, "level of %d rows at row %d: the stacked rows are %d (at most %d per level)", dim,
-                 self->row, self->rows, self->n);
-    return false;
-  }
-  return true;
 }
 
 // Damped pseudo-inverse of the level's metric (control_core.linalg.psd_pinv's rule) and its rank; the
@@ -224,21 +218,6 @@ int project_level(HierarchyObject* self, int dim, double threshold, Mat<kMaxActu
   return rank;
 }
 
-PyObject* hierarchy_project(HierarchyObject* self, PyObject* args) {
-  int dim;
-  double threshold;
-  PyObject* proj_obj;
-  if (!PyArg_ParseTuple(args, "idO", &dim, &threshold, &proj_obj)) return nullptr;
-  if (!check_level(self, dim)) return nullptr;
-  Buffer out;
-  const bool want_proj = proj_obj != Py_None;
-  if (want_proj && !out.get(proj_obj, "projector_out", dim, dim, true)) return nullptr;
-  Mat<kMaxActuated, kMaxActuated> proj;
-  const int rank = project_level(self, dim, threshold, want_proj ? &proj : nullptr);
-  if (want_proj) RowMapMut(out.data(), dim, dim) = proj;
-  return PyLong_FromLong(rank);
-}
-
 // The posture's self-motion law (control_core.posture states it and its Lyapunov property):
 // v = (ke Phi X - kp xdot + Phi_dot X) / kv with X = -kp e - kv xdot.
 template <typename P, typename D>
@@ -249,40 +228,6 @@ void self_motion_law(const P& phi, const D& phi_dot, const double* error, const 
   const Eigen::Map<const Eigen::VectorXd> e(error, dim), rate(xdot, dim);
   const Vec x = -kp * e - kv * rate;
   Eigen::Map<Eigen::VectorXd>(out, dim) = (ke * (phi * x) - kp * rate + phi_dot * x) / kv;
-}
-
-// A level whose reference is the self-motion law: its projector Phi, Phi_dot by a backward difference
-// over dt (across a rank change Phi jumps, and that jump is not a rate, so it is dropped), the law's v
-// into a_out. The level stays open for apply(a_out, ...).
-PyObject* hierarchy_project_self_motion(HierarchyObject* self, PyObject* args) {
-  int dim;
-  double threshold, kp, kv, ke, dt;
-  PyObject *e_obj, *x_obj, *a_obj;
-  if (!PyArg_ParseTuple(args, "idOOddddO", &dim, &threshold, &e_obj, &x_obj, &kp, &kv, &ke, &dt, &a_obj)) {
-    return nullptr;
-  }
-  if (!check_level(self, dim)) return nullptr;
-  if (!(kv > 0.0 && dt > 0.0)) {
-    PyErr_Format(PyExc_ValueError, "kv %s, dt %s: both must be > 0", control_core::number(kv).c_str(),
-                 control_core::number(dt).c_str());
-    return nullptr;
-  }
-  Buffer error, xdot, out;
-  if (!error.get(e_obj, "error", dim, 1, false) || !xdot.get(x_obj, "xdot", dim, 1, false) ||
-      !out.get(a_obj, "a_out", dim, 1, true)) {
-    return nullptr;
-  }
-  Mat<kMaxActuated, kMaxActuated> proj, proj_dot;
-  const int rank = project_level(self, dim, threshold, &proj);
-  if (self->prev_rank == rank && self->prev_proj.rows() == dim) {
-    proj_dot.noalias() = (proj - self->prev_proj) / dt;
-  } else {
-    proj_dot.setZero(dim, dim);
-  }
-  self->prev_proj = proj;
-  self->prev_rank = rank;
-  self_motion_law(proj, proj_dot, error.data(), xdot.data(), kp, kv, ke, out.data());
-  return PyLong_FromLong(rank);
 }
 
 PyObject* hierarchy_forget(HierarchyObject* self, PyObject*) {
@@ -316,43 +261,42 @@ PyObject* self_motion(PyObject*, PyObject* args) {
   Py_RETURN_NONE;
 }
 
-// The level's torque on the three columns, and the null space for the levels below it.
-PyObject* hierarchy_apply(HierarchyObject* self, PyObject* args) {
-  PyObject *a_obj, *yields_obj;
-  int last;
-  if (!PyArg_ParseTuple(args, "OOp", &a_obj, &yields_obj, &last)) return nullptr;
+// One level of solve(), checked before the loop runs.
+struct Level {
+  int dim;
+  double threshold;
+  bool yields[kMaxActuated];  // per row: its columns 0 and 1 take column 2's value (the hold without the external force)
+};
+
+// yields: False, True or a (dim,) bool array, into out (dim); false with a TypeError naming the level.
+bool parse_yields(PyObject* obj, int dim, Py_ssize_t level, bool* out) {
+  if (obj == Py_True || obj == Py_False) {
+    std::fill(out, out + dim, obj == Py_True);
+    return true;
+  }
+  Py_buffer view;
+  const bool ok = PyObject_GetBuffer(obj, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0;
+  const bool fits = ok && view.itemsize == 1 && view.format != nullptr && std::string_view(view.format) == "?" &&
+                    view.len == dim;
+  if (fits) std::copy_n(static_cast<const bool*>(view.buf), dim, out);
+  if (ok) PyBuffer_Release(&view);
+  if (!fits) {
+    PyErr_Clear();
+    PyErr_Format(PyExc_TypeError, "levels[%zd] yields: False, True or a (%d,) bool array", level, dim);
+  }
+  return fits;
+}
+
+// The open level's torque on the three columns, and the null space for the levels below it unless last.
+void apply_level(HierarchyObject* self, const double* a_ref, const bool* yields, bool last) {
   const int dim = self->dim;
-  if (dim == 0) {
-    PyErr_SetString(PyExc_RuntimeError, "apply() before project(): no level is open");
-    return nullptr;
-  }
-  Buffer a;
-  if (!a.get(a_obj, "a_ref", dim, 1, false)) return nullptr;
-  // Which rows yield: their columns 0 and 1 take column 2's value (the hold without the external force).
-  bool all_yield = false;
-  const bool* row_yields = nullptr;
-  Py_buffer ybuf;
-  ybuf.obj = nullptr;
-  if (yields_obj == Py_True) {
-    all_yield = true;
-  } else if (yields_obj != Py_False) {
-    if (PyObject_GetBuffer(yields_obj, &ybuf, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) != 0 || ybuf.itemsize != 1 ||
-        ybuf.format == nullptr || std::string_view(ybuf.format) != "?" || ybuf.len != dim) {
-      if (ybuf.obj != nullptr) PyBuffer_Release(&ybuf);
-      PyErr_Clear();
-      PyErr_Format(PyExc_TypeError, "yields: False, True or a (%d,) bool array", dim);
-      return nullptr;
-    }
-    row_yields = static_cast<const bool*>(ybuf.buf);
-  }
   Mat<kMaxActuated, 3> rhs;
   rhs.noalias() = -self->j_phi.middleRows(self->row, dim) * self->cols;  // minus what the higher levels do
   rhs += self->biases.middleRows(self->row, dim);
   for (int i = 0; i < dim; ++i) {
-    if (all_yield || (row_yields != nullptr && row_yields[i])) rhs(i, 0) = rhs(i, 1) = rhs(i, 2);
-    rhs(i, 0) += a.data()[i];
+    if (yields[i]) rhs(i, 0) = rhs(i, 1) = rhs(i, 2);
+    rhs(i, 0) += a_ref[i];
   }
-  if (ybuf.obj != nullptr) PyBuffer_Release(&ybuf);
   Mat<kMaxActuated, 3> force;
   force.noalias() = self->lam * rhs;
   self->cols.noalias() += self->j_prec.transpose() * force;  // J*_{k|prec}^T Lambda*_{k|prec} rhs
@@ -364,34 +308,112 @@ PyObject* hierarchy_apply(HierarchyObject* self, PyObject* args) {
     self->has_null = true;
   }
   self->row += dim;
-  self->dim = 0;
-  Py_RETURN_NONE;
 }
 
-PyObject* hierarchy_columns(HierarchyObject* self, PyObject* args) {
-  PyObject* out_obj;
-  if (!PyArg_ParseTuple(args, "O", &out_obj)) return nullptr;
-  Buffer out;
-  if (!out.get(out_obj, "out", self->n, 3, true)) return nullptr;
-  RowMapMut(out.data(), self->n, 3) = self->cols;
-  Py_RETURN_NONE;
+PyObject* hierarchy_solve(HierarchyObject* self, PyObject* args) {
+  PyObject *levels_obj, *a_obj, *cols_obj, *sm_obj, *proj_obj;
+  if (!PyArg_ParseTuple(args, "OOOOO", &levels_obj, &a_obj, &cols_obj, &sm_obj, &proj_obj)) return nullptr;
+  if (self->rows == 0) {
+    PyErr_SetString(PyExc_RuntimeError, "solve() before start(): no levels are stacked");
+    return nullptr;
+  }
+  PyObject* seq = PySequence_Fast(levels_obj, "levels: a sequence of (dim, threshold, yields) is required");
+  if (seq == nullptr) return nullptr;
+  const Py_ssize_t count = PySequence_Fast_GET_SIZE(seq);
+  Level levels[kMaxRows];
+  int rows = 0;
+  bool ok = count >= 1 && count <= kMaxRows;
+  if (!ok) PyErr_Format(PyExc_ValueError, "levels: %zd, must be in [1, %d]", count, kMaxRows);
+  for (Py_ssize_t k = 0; ok && k < count; ++k) {
+    PyObject* yields;
+    Level& level = levels[k];
+    ok = PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, k), "idO", &level.dim, &level.threshold, &yields) != 0;
+    if (ok && (level.dim < 1 || level.dim > self->n || rows + level.dim > self->rows)) {
+      PyErr_Format(PyExc_ValueError, "levels[%zd]: %d rows at row %d: the stacked rows are %d (at most %d per level)",
+                   k, level.dim, rows, self->rows, self->n);
+      ok = false;
+    }
+    ok = ok && parse_yields(yields, level.dim, k, level.yields);
+    if (ok) rows += level.dim;
+  }
+  Py_DECREF(seq);
+  if (!ok) return nullptr;
+  if (rows != self->rows) {
+    PyErr_Format(PyExc_ValueError, "levels: %d rows, the stacked rows are %d", rows, self->rows);
+    return nullptr;
+  }
+  Buffer a, cols_out, error;
+  if (!a.get(a_obj, "a_ref", rows, 1, true) || !cols_out.get(cols_obj, "cols_out", self->n, 3, true)) return nullptr;
+  int sm_level = -1;
+  double kp = 0.0, kv = 0.0, ke = 0.0, dt = 0.0;
+  if (sm_obj != Py_None) {
+    PyObject* e_obj;
+    if (!PyArg_ParseTuple(sm_obj, "iOdddd", &sm_level, &e_obj, &kp, &kv, &ke, &dt)) return nullptr;
+    if (sm_level < 0 || sm_level >= count) {
+      PyErr_Format(PyExc_ValueError, "self_motion level %d: must be in [0, %zd)", sm_level, count);
+      return nullptr;
+    }
+    if (!(kv > 0.0 && dt > 0.0)) {
+      PyErr_Format(PyExc_ValueError, "self_motion kv %s, dt %s: both must be > 0", control_core::number(kv).c_str(),
+                   control_core::number(dt).c_str());
+      return nullptr;
+    }
+    if (!error.get(e_obj, "self_motion error", levels[sm_level].dim, 1, false)) return nullptr;
+  }
+  Buffer projs[kMaxRows];
+  if (proj_obj != Py_None) {
+    PyObject* pseq = PySequence_Fast(proj_obj, "projectors: a sequence of (dim, dim) arrays is required");
+    if (pseq == nullptr) return nullptr;
+    ok = PySequence_Fast_GET_SIZE(pseq) == count;
+    if (!ok) PyErr_Format(PyExc_ValueError, "projectors: %zd, one per level (%zd)", PySequence_Fast_GET_SIZE(pseq), count);
+    for (Py_ssize_t k = 0; ok && k < count; ++k) {
+      const std::string name = "projectors[" + std::to_string(k) + "]";
+      ok = projs[k].get(PySequence_Fast_GET_ITEM(pseq, k), name.c_str(), levels[k].dim, levels[k].dim, true);
+    }
+    Py_DECREF(pseq);
+    if (!ok) return nullptr;
+  }
+
+  PyObject* ranks = PyTuple_New(count);
+  if (ranks == nullptr) return nullptr;
+  self->cols.setZero(self->n, 3);
+  self->row = 0;
+  self->has_null = false;
+  for (int k = 0; k < count; ++k) {
+    const int dim = levels[k].dim;
+    double* a_level = a.data() + self->row;
+    Mat<kMaxActuated, kMaxActuated> proj;
+    const bool self_motion = k == sm_level;
+    const bool want_proj = self_motion || projs[k].data() != nullptr;
+    const int rank = project_level(self, dim, levels[k].threshold, want_proj ? &proj : nullptr);
+    if (self_motion) {  // Phi_dot by a backward difference; across a rank change Phi jumps, which is no rate
+      Mat<kMaxActuated, kMaxActuated> proj_dot;
+      if (self->prev_rank == rank && self->prev_proj.rows() == dim) {
+        proj_dot.noalias() = (proj - self->prev_proj) / dt;
+      } else {
+        proj_dot.setZero(dim, dim);
+      }
+      self->prev_proj = proj;
+      self->prev_rank = rank;
+      self_motion_law(proj, proj_dot, error.data(), self->xdot.data() + self->row, kp, kv, ke, a_level);
+    }
+    if (projs[k].data() != nullptr) RowMapMut(projs[k].data(), dim, dim) = proj;
+    apply_level(self, a_level, levels[k].yields, k == count - 1);  // the last level's null space: unused
+    PyTuple_SET_ITEM(ranks, k, PyLong_FromLong(rank));
+  }
+  RowMapMut(cols_out.data(), self->n, 3) = self->cols;
+  return ranks;
 }
 
 PyMethodDef hierarchy_methods[] = {
     {"start", reinterpret_cast<PyCFunction>(hierarchy_start), METH_VARARGS,
      "start(jacobians, drifts, unbar (nv, n), v (nv,), phi (n, n), bias_columns (n, 3), xdot_out (rows,)): "
      "a new tick's stacked levels"},
-    {"project", reinterpret_cast<PyCFunction>(hierarchy_project), METH_VARARGS,
-     "project(dim, threshold, projector_out (dim, dim) or None) -> rank of the next level"},
-    {"project_self_motion", reinterpret_cast<PyCFunction>(hierarchy_project_self_motion), METH_VARARGS,
-     "project_self_motion(dim, threshold, error, xdot, kp, kv, ke, dt, a_out (dim,)) -> rank: the posture "
-     "level with the self-motion law as its reference"},
+    {"solve", reinterpret_cast<PyCFunction>(hierarchy_solve), METH_VARARGS,
+     "solve(levels, a_ref (rows,), cols_out (n, 3), self_motion, projectors) -> ranks: the level loop "
+     "(levels: (dim, threshold, yields) each; self_motion: None or (level, error, kp, kv, ke, dt))"},
     {"forget", reinterpret_cast<PyCFunction>(hierarchy_forget), METH_NOARGS,
      "forget(): no last projector (the next self-motion level starts with Phi_dot = 0)"},
-    {"apply", reinterpret_cast<PyCFunction>(hierarchy_apply), METH_VARARGS,
-     "apply(a_ref (dim,), yields, last): the level's torque; its null space unless last"},
-    {"columns", reinterpret_cast<PyCFunction>(hierarchy_columns), METH_VARARGS,
-     "columns(out (n, 3)): the three torque columns so far"},
     {nullptr, nullptr, 0, nullptr}};
 
 PyTypeObject HierarchyType = {PyVarObject_HEAD_INIT(nullptr, 0)};

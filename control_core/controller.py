@@ -16,10 +16,11 @@ hand), and any level can near a singularity.
 The posture level may use the self-motion law (control_core.posture).
 The level loop's arithmetic is compiled (control_core/_hierarchy.cpp, on Eigen, with
 control_core.linalg.psd_pinv's inverse): through numpy its products of small
-matrices were more than half of the tick. The tasks' references stay here, run
-between a level's projection and its torque; the posture's self-motion law runs in
-the kernel on the projector it has just computed (control_core.posture calls the same
-compiled law).
+matrices were more than half of the tick. The tasks' references stay here: each needs its
+level's coordinate and rate alone, so all run between the kernel's two calls of a tick
+(start: the stacked rows and their rates; solve: every level). The posture's self-motion
+law needs its level's projector and runs in the kernel (control_core.posture calls the
+same compiled law).
 
 Support guard: the model's wheel contacts are bilateral, so the law can ask
 the floor to pull a wheel down (seen: -775 N on the front wheel when the COM
@@ -133,9 +134,10 @@ class WholeBodyController:
         phi = cons.phi
         tasks = self.tasks
         states: list[TaskState] = [task.evaluate(dyn) for task in tasks]
-        # The kernel stacks every level's rows: J* = J G (rows, 12), the rates J v, and the columns'
+        # The kernel stacks every level's rows: J* = J G, the rates J v, and the columns'
         # biases, c_k with the external force twice and without it (rows, 3).
-        xdot_all = np.empty(sum(task.dim for task in tasks))
+        rows = sum(task.dim for task in tasks)
+        xdot_all, a_all = np.empty(rows), np.empty(rows)
         hierarchy = self._hierarchy
         hierarchy.start(
             [state.jacobian for state in states],
@@ -146,26 +148,25 @@ class WholeBodyController:
             cons.bias_columns,
             xdot_all,
         )
-        reports = []
-        row, last = 0, len(tasks) - 1
+        # A level's reference needs its coordinate and rate alone, so every one is known before the
+        # loop; the self-motion law needs its level's projector and runs in it.
+        levels, errors, self_motion, row = [], [], None, 0
         for k, (task, state) in enumerate(zip(tasks, states, strict=True)):
-            sl = slice(row, row + task.dim)
-            row += task.dim
-            xdot = xdot_all[sl]
+            end = row + task.dim
+            errors.append(state.x - task.goal)
             if self.posture_mode is PostureMode.SELF_MOTION and isinstance(task, PostureTask):
                 gains = self._self_motion_gains(task)
-                a_ref = np.empty(task.dim)
-                error = state.x - task.goal
-                rank = hierarchy.project_self_motion(
-                    task.dim, task.singular_threshold, error, xdot, gains.kp, gains.kv, gains.ke, self.dt, a_ref
-                )
+                self_motion = (k, errors[-1], gains.kp, gains.kv, gains.ke, self.dt)
             else:
-                rank = hierarchy.project(task.dim, task.singular_threshold, None)
-                a_ref = task.reference(state, xdot)  # for the posture: the naive law (eq. 29)
-            hierarchy.apply(a_ref, task.yields, k == last)  # no level below the last one needs its null space
-            reports.append(LevelReport(task.name, state.x - task.goal, a_ref, rank))
+                a_all[row:end] = task.reference(state, xdot_all[row:end])  # for the posture: the naive law (eq. 29)
+            levels.append((task.dim, task.singular_threshold, task.yields))
+            row = end
         cols = np.empty((cons.n_act, 3))  # new each tick: tau and the reports outlive it
-        hierarchy.columns(cols)
+        ranks = hierarchy.solve(levels, a_all, cols, self_motion, None)
+        reports, row = [], 0
+        for task, error, rank in zip(tasks, errors, ranks, strict=True):
+            reports.append(LevelReport(task.name, error, a_all[row : row + task.dim], rank))
+            row += task.dim
         tau, hold = cols[:, 0], cols[:, 1]
         scale = 1.0
         if self.min_normal_force is not None:

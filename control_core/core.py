@@ -36,7 +36,7 @@ operator's Intent into drive commands without jumps:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -166,12 +166,12 @@ def feedback_is_sane(fb: BusFeedback) -> bool:
     return all_finite(fb.position, fb.velocity, quat, fb.imu_gyro) and 0.81 < quat @ quat < 1.21
 
 
-@dataclass(frozen=True)
-class TickReport:
+class TickReport(NamedTuple):
     """What one tick did. q (20,), v (19,): estimate; tau (12,) N m: commanded;
     saturated (12,) bool; com_error (2,) m; hand_error (3,) m; posture_error (9,) rad;
     enable (12,) bool; valid: the law gave finite torques; hand_force (3,) N: the estimated
-    pull on the hand, world axes (zero while not estimated)."""
+    pull on the hand, world axes (zero while not estimated). A NamedTuple: built every tick, a
+    third of a frozen dataclass's cost."""
 
     time_s: float
     q: np.ndarray
@@ -215,7 +215,9 @@ class ControlCore:
         )
         self._tilt = TiltRate(dt, *TILT_CUTOFF_HZ)
         self._glide = 1.0 - math.exp(-dt / GAIN_TAU_S)  # first-order weight a tick, gains and goal rates
-        self._settled_gains: tuple | None = None  # the targets every gain has reached (_glide_gains)
+        # _glide_gains: the key its targets were worked out for, and the gains still gliding to them.
+        self._gain_key: tuple | None = None
+        self._gliding: list[tuple[object, str, float, float]] = []
         self._stopped = False
         self._ramp = 0.0  # 0..1, the upper body's torque ramp
         self._invalid_s = 0.0
@@ -384,40 +386,51 @@ class ControlCore:
 
     def _glide_gains(self, intent: Intent) -> None:
         guide = self._hand_mode is HandMode.GUIDE
-        # Once every gain sits on its target, nothing moves until the targets do: skip the glide.
+        # The targets depend on this key alone: they are worked out when it changes, and each tick
+        # glides only the gains not yet on theirs (a glide lasts ~1 s; the rest of the time, none).
         key = (intent.com_gains, intent.hand_gains, intent.posture_gains, intent.heading_gains)
         key += (intent.base_damping, self._parked, guide)
-        if key != self._settled_gains:
-            com, heading = intent.com_gains, intent.heading_gains
-            if guide:  # led by the hand: a stiffer, less damped COM (LEAD_COM_GAINS)
-                com = _scaled(com, LEAD_COM_GAINS)
-            else:
-                com = (com.kp, com.kv)
-            # A base led by the hand damps its translation toward the lead's velocity goal at least
-            # LEAD_DAMPING. In goal mode the heading task holds the heading; the base level (last) only damps it.
-            damping = max(intent.base_damping, LEAD_DAMPING) if guide else intent.base_damping
-            base_heading = (heading.kp, heading.kv) if guide else (0.0, intent.base_damping)
-            hand, posture = intent.hand_gains, intent.posture_gains
-            world_hand = _scaled(hand, GOAL_HAND_GAINS)  # goal mode's hand
-            settled = True
-            for owner, name, (kp, kv) in (
-                (self.com, "gains", com),
-                (self.guide, "gains", (hand.kp, hand.kv)),
-                (self.world_hand, "gains", world_hand),
-                (self.posture, "gains", (posture.kp, posture.kv)),
-                (self.heading, "gains", (heading.kp, heading.kv)),
-                (self.base, "gains", (PARK_KP if self._parked else 0.0, damping)),
-                (self.base, "heading_gains", base_heading),
-            ):
-                gains = getattr(owner, name)
-                glided = _glided(gains, kp, kv, self._glide)
-                if glided is not gains:
-                    setattr(owner, name, glided)
-                    settled = False
-            self._settled_gains = key if settled else None
+        if key != self._gain_key:
+            self._gain_key = key
+            self._gliding = self._gain_targets(intent, guide)
+        if self._gliding:
+            still = []
+            for owner, name, kp, kv in self._gliding:
+                glided = _glided(getattr(owner, name), kp, kv, self._glide)
+                setattr(owner, name, glided)
+                if glided.kp != kp or glided.kv != kv:
+                    still.append((owner, name, kp, kv))
+            self._gliding = still
         if intent.posture_mode is not self.controller.posture_mode:
             self.controller.posture_mode = intent.posture_mode
             self._start_crossfade()
+
+    def _gain_targets(self, intent: Intent, guide: bool) -> list[tuple[object, str, float, float]]:
+        """(owner, attribute, kp, kv) of every task gain not on its target for this intent and mode."""
+        com, heading = intent.com_gains, intent.heading_gains
+        if guide:  # led by the hand: a stiffer, less damped COM (LEAD_COM_GAINS)
+            com = _scaled(com, LEAD_COM_GAINS)
+        else:
+            com = (com.kp, com.kv)
+        # A base led by the hand damps its translation toward the lead's velocity goal at least
+        # LEAD_DAMPING. In goal mode the heading task holds the heading; the base level (last) only damps it.
+        damping = max(intent.base_damping, LEAD_DAMPING) if guide else intent.base_damping
+        base_heading = (heading.kp, heading.kv) if guide else (0.0, intent.base_damping)
+        hand, posture = intent.hand_gains, intent.posture_gains
+        targets = (
+            (self.com, "gains", com),
+            (self.guide, "gains", (hand.kp, hand.kv)),
+            (self.world_hand, "gains", _scaled(hand, GOAL_HAND_GAINS)),  # goal mode's hand
+            (self.posture, "gains", (posture.kp, posture.kv)),
+            (self.heading, "gains", (heading.kp, heading.kv)),
+            (self.base, "gains", (PARK_KP if self._parked else 0.0, damping)),
+            (self.base, "heading_gains", base_heading),
+        )
+        return [
+            (owner, name, kp, kv)
+            for owner, name, (kp, kv) in targets
+            if (getattr(owner, name).kp, getattr(owner, name).kv) != (kp, kv)
+        ]
 
     def _start_crossfade(self) -> None:
         # Another law starts: its torque differs even at zero error (other
@@ -435,7 +448,8 @@ class ControlCore:
         self._intent = intent  # one snapshot for the whole tick
         # A drive fault (latched by the bus master, or a drive in Fault) stops everything
         # until the operator resets it: brakes and dynamic braking hold the robot.
-        self._stopped = intent.estop or bool(fb.fault.any())
+        # (np.count_nonzero: a fifth of ndarray.any()'s cost at these sizes.)
+        self._stopped = intent.estop or np.count_nonzero(fb.fault) > 0
         self.cons.set_wheels_locked(self._stopped or not intent.base_enabled)
         self._feedback_ok = feedback_is_sane(fb)
         if self._feedback_ok:
@@ -520,7 +534,7 @@ class ControlCore:
         slipping = self.estimator.wheels.slipping
         if slipping is not None:
             self._traction_s[slipping] = TRACTION_HOLD_S
-        if self._traction_s.any():
+        if np.count_nonzero(self._traction_s):
             held = (self._traction_s > 0) & enable[WHEELS]
             damping = -TRACTION_DAMPING * (fb.velocity[WHEELS] - self.estimator.qdot_act[WHEELS])
             limit = self.cm.torque_limits[WHEELS]

@@ -32,7 +32,7 @@ tick, so the controller reuses everything it computed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,8 +42,7 @@ from control_core.dynamics import RobotDynamics
 from control_core.odometry import WheelOdometry
 
 
-@dataclass(frozen=True)
-class EstimatedState:
+class EstimatedState(NamedTuple):
     """q (20,) and v (19,) of the controller model (Pinocchio conventions)."""
 
     q: np.ndarray

@@ -4,7 +4,7 @@ The controller's own tests (test_controller_exact, test_controller_levels) check
 loop's properties through WholeBodyController; these pin the kernel itself: the same
 torque columns, ranks and projector as control_core.linalg.psd_pinv's rule on random,
 rank-deficient stacks, the stacking of the levels' rows (J* = J G, J v and the biases),
-the yielding rows, and bad arguments refused by name.
+the yielding rows, the self-motion level, and bad arguments refused by name.
 """
 
 from __future__ import annotations
@@ -68,15 +68,11 @@ def kernel_loop(stack, levels):
     h = Hierarchy(N, RANK_RTOL)
     xdot = np.empty(sum(len(d) for d in stack.drifts))
     h.start(*stack, xdot)
-    ranks, projs = [], []
-    for k, (dim, threshold, a_ref, yields) in enumerate(levels):
-        proj = np.empty((dim, dim))
-        ranks.append(h.project(dim, threshold, proj))
-        projs.append(proj)
-        h.apply(a_ref, yields, k == len(levels) - 1)
+    a_ref = np.concatenate([a for _, _, a, _ in levels])
+    projs = [np.empty((dim, dim)) for dim, _, _, _ in levels]
     cols = np.empty((N, 3))
-    h.columns(cols)
-    return cols, ranks, projs, xdot
+    ranks = h.solve([(dim, t, yields) for dim, t, _, yields in levels], a_ref, cols, None, projs)
+    return cols, list(ranks), projs, xdot
 
 
 def random_stack(rng, dims, duplicate_rows=()) -> Levels:
@@ -142,6 +138,9 @@ def test_bad_arguments_are_refused_by_name():
         Hierarchy(13, RANK_RTOL)
     with pytest.raises(ValueError, match=r"rank_rtol 2: must be in \[0, 1\)"):
         Hierarchy(N, 2.0)
+    cols, a_ref = np.empty((N, 3)), np.zeros(5)
+    with pytest.raises(RuntimeError, match="before start"):
+        h.solve([(2, 0.0, False), (3, 0.0, False)], a_ref, cols, None, None)
     for bad, match in (
         (stack._replace(jacobians=[stack.jacobians[0].astype(np.float32), stack.jacobians[1]]), r"jacobians\[0\]"),
         (stack._replace(drifts=[stack.drifts[0], stack.drifts[1][:2]]), r"drifts\[1\]"),
@@ -157,19 +156,31 @@ def test_bad_arguments_are_refused_by_name():
     with pytest.raises(TypeError, match="xdot_out"):
         h.start(*stack, np.empty(4))
     h.start(*stack, xdot)
-    with pytest.raises(RuntimeError, match="before project"):
-        h.apply(np.zeros(2), False, False)
-    with pytest.raises(ValueError, match="level of 6 rows"):
-        h.project(6, 0.0, None)
-    with pytest.raises(TypeError, match="projector_out"):
-        h.project(2, 0.0, np.empty((3, 3)))
-    assert h.project(2, 0.0, None) == 2
+    good = [(2, 0.0, False), (3, 0.0, False)]
+    for levels, error, match in (
+        ([(6, 0.0, False)], ValueError, r"levels\[0\]: 6 rows at row 0"),
+        ([(2, 0.0, False), (2, 0.0, False)], ValueError, "levels: 4 rows, the stacked rows are 5"),
+        ([(2, 0.0, False), (3, 0.0, np.array([1, 0, 1]))], TypeError, r"levels\[1\] yields"),
+        ([(2, 0.0, False), (3, 0.0, np.array([True, False]))], TypeError, r"levels\[1\] yields"),
+        ([(2, 0.0)], TypeError, "3 arguments"),
+    ):
+        with pytest.raises(error, match=match):
+            h.solve(levels, a_ref, cols, None, None)
     with pytest.raises(TypeError, match="a_ref"):
-        h.apply(np.zeros(3), False, False)
-    with pytest.raises(TypeError, match="yields"):
-        h.apply(np.zeros(2), np.array([1, 0]), False)
-    with pytest.raises(TypeError, match="out"):
-        h.columns(np.empty((12, 2)))
+        h.solve(good, np.zeros(4), cols, None, None)
+    with pytest.raises(TypeError, match="cols_out"):
+        h.solve(good, a_ref, np.empty((N, 2)), None, None)
+    with pytest.raises(ValueError, match="self_motion level 2"):
+        h.solve(good, a_ref, cols, (2, np.zeros(3), 1.0, 1.0, 1.0, 1e-3), None)
+    with pytest.raises(ValueError, match=r"self_motion kv 0, dt 0\.001"):
+        h.solve(good, a_ref, cols, (1, np.zeros(3), 1.0, 0.0, 1.0, 1e-3), None)
+    with pytest.raises(TypeError, match="self_motion error"):
+        h.solve(good, a_ref, cols, (1, np.zeros(2), 1.0, 1.0, 1.0, 1e-3), None)
+    with pytest.raises(ValueError, match="projectors: 1, one per level"):
+        h.solve(good, a_ref, cols, None, [np.empty((2, 2))])
+    with pytest.raises(TypeError, match=r"projectors\[1\]"):
+        h.solve(good, a_ref, cols, None, [np.empty((2, 2)), np.empty((2, 2))])
+    assert h.solve(good, a_ref, cols, None, None) == (2, 3)
 
 
 def test_strided_inputs_are_read_by_value_and_outputs_must_be_contiguous():
@@ -182,36 +193,39 @@ def test_strided_inputs_are_read_by_value_and_outputs_must_be_contiguous():
     assert np.array_equal(kernel_loop(strided, levels)[0], kernel_loop(stack, levels)[0])
     h = Hierarchy(N, RANK_RTOL)
     h.start(*stack, np.empty(5))
-    with pytest.raises(TypeError, match="out: a C-contiguous writable"):
-        h.columns(np.empty((3, N)).T)
+    with pytest.raises(TypeError, match="cols_out: a C-contiguous writable"):
+        h.solve([(2, 0.0, False), (3, 0.0, False)], np.zeros(5), np.empty((3, N)).T, None, None)
 
 
 def test_the_self_motion_level_runs_the_law_on_its_projector():
-    """project_self_motion: the projector of project(), Phi_dot by a backward difference from the last
-    tick (zero on the first tick, after forget() and across a rank change), the law of control_core.posture."""
+    """solve's self-motion level: the projector of an ordinary level, Phi_dot by a backward difference
+    from the last tick (zero on the first tick, after forget() and across a rank change), the law of
+    control_core.posture, written into the level's rows of a_ref."""
     rng = np.random.default_rng(11)
     first = random_stack(rng, [2, 3, 9])
     second = first._replace(jacobians=[j + 1e-3 * rng.normal(size=j.shape) for j in first.jacobians])
-    error, xdot = rng.normal(size=9), rng.normal(size=9)
+    error = rng.normal(size=9)
     gains, dt = PostureGains(20.0, 9.0, 5.0), 1e-3
     h = Hierarchy(N, RANK_RTOL)
+    levels = [(2, 0.0, False), (3, 0.0, False), (9, 1e-4, False)]
 
     def tick(stack):
-        h.start(*stack, np.empty(14))
-        for dim in (2, 3):
-            h.project(dim, 0.0, None)
-            h.apply(np.zeros(dim), False, False)
-        a_ref = np.empty(9)
-        rank = h.project_self_motion(9, 1e-4, error, xdot, gains.kp, gains.kv, gains.ke, dt, a_ref)
-        proj = kernel_loop(stack, [(2, 0.0, np.zeros(2), False), (3, 0.0, np.zeros(3), False), (9, 1e-4, a_ref, False)])
-        return a_ref, rank, proj[2][2]
+        xdot = np.empty(14)
+        h.start(*stack, xdot)
+        a_ref, cols = np.zeros(14), np.empty((N, 3))
+        ranks = h.solve(levels, a_ref, cols, (2, error, gains.kp, gains.kv, gains.ke, dt), None)
+        plain = kernel_loop(
+            stack, [(2, 0.0, np.zeros(2), False), (3, 0.0, np.zeros(3), False), (9, 1e-4, a_ref[5:], False)]
+        )
+        np.testing.assert_array_equal(cols, plain[0])  # the law's output is the level's reference
+        return a_ref[5:], ranks[2], plain[2][2], xdot[5:]
 
-    a1, rank1, proj1 = tick(first)
-    a2, rank2, proj2 = tick(second)
+    a1, rank1, proj1, xdot1 = tick(first)
+    a2, rank2, proj2, xdot2 = tick(second)
     assert rank1 == rank2 == 7  # 12 torques, 5 rows above
-    np.testing.assert_allclose(a1, self_motion_acceleration(proj1, np.zeros((9, 9)), error, xdot, gains), atol=1e-9)
-    expected = self_motion_acceleration(proj2, (proj2 - proj1) / dt, error, xdot, gains)
+    np.testing.assert_allclose(a1, self_motion_acceleration(proj1, np.zeros((9, 9)), error, xdot1, gains), atol=1e-9)
+    expected = self_motion_acceleration(proj2, (proj2 - proj1) / dt, error, xdot2, gains)
     np.testing.assert_allclose(a2, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
     h.forget()
-    a3, _, _ = tick(second)
-    np.testing.assert_allclose(a3, self_motion_acceleration(proj2, np.zeros((9, 9)), error, xdot, gains), atol=1e-9)
+    a3, _, _, _ = tick(second)
+    np.testing.assert_allclose(a3, self_motion_acceleration(proj2, np.zeros((9, 9)), error, xdot2, gains), atol=1e-9)
