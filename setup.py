@@ -44,6 +44,8 @@ def extension(name: str, include_dirs: list[str], **options) -> Extension:
 
 
 setup(
+    # The three build side by side (at most two compilers: these machines have two cores).
+    options={"build_ext": {"parallel": 2}},
     ext_modules=[
         extension("_hierarchy", [EIGEN]),
         extension("_constraints", [EIGEN]),
@@ -52,5 +54,5 @@ setup(
             [cmeel_include("libpinocchio"), cmeel_include("cmeel-boost"), EIGEN],
             define_macros=PINOCCHIO_DEFINES,
         ),
-    ]
+    ],
 )

@@ -34,41 +34,45 @@
 
 #include <Eigen/Dense>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <string>
 #include <string_view>
+#include <utility>
 
 namespace {
 
-constexpr int kMaxActuated = 12;
+// The torque space is Dreamer's 12 actuated joints, fixed at compile time, and each level's size a
+// template argument (solve() dispatches on it), so that a level's products are fixed-size lazy
+// products, unrolled: as products of dynamic size, or of fixed sizes over 8, Eigen runs them through
+// its blocked GEMM, whose packing cost more than the arithmetic at these sizes (under callgrind, its
+// kernel was the tick's largest compiled function).
+constexpr int kN = 12;
 constexpr int kMaxRows = 32;
 constexpr int kMaxVelocities = 32;  // nv
 
 template <int MaxRows, int MaxCols>
 using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor, MaxRows, MaxCols>;
+template <int Cols>
+using Stacked = Eigen::Matrix<double, Eigen::Dynamic, Cols, Eigen::RowMajor, kMaxRows, Cols>;  // rows: the levels'
+using Square = Eigen::Matrix<double, kN, kN, Eigen::RowMajor>;
 using control_core::Buffer;
 using control_core::RowMap;
 using control_core::RowMapMut;
 
 struct HierarchyObject {
   PyObject_HEAD
-  int n;             // actuated coordinates (the torque space)
   double rank_rtol;  // eigenvalues below this fraction of the largest are zero (control_core.linalg.RANK_RTOL)
   int rows, row;     // stacked task rows, and the first row of the current level
   bool has_null;     // false above the first level: N*_prec = I
-  Mat<kMaxRows, kMaxActuated> j, j_phi;
-  Mat<kMaxRows, 3> biases;
+  Stacked<kN> j, j_phi;
+  Stacked<3> biases;
   Eigen::Matrix<double, kMaxRows, 1> sizes, xdot;  // per stacked row: its size (start()) and its rate J v
-  Mat<kMaxActuated, kMaxActuated> phi, null;
-  Mat<kMaxActuated, 3> cols;
-  // The current level of solve().
-  int dim;
-  Mat<kMaxActuated, kMaxActuated> j_prec;  // (dim, n)
-  Mat<kMaxActuated, kMaxActuated> phi_jt;  // (n, dim)
-  Mat<kMaxActuated, kMaxActuated> lam;     // (dim, dim)
+  Square phi, null;
+  Eigen::Matrix<double, kN, 3, Eigen::RowMajor> cols;
   // The self-motion level's projector of the last tick and its rank (-1: none), for Phi_dot.
-  Mat<kMaxActuated, kMaxActuated> prev_proj;
+  Mat<kN, kN> prev_proj;
   int prev_rank;
 };
 
@@ -77,8 +81,9 @@ int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
   int n;
   double rtol;
   if (!PyArg_ParseTupleAndKeywords(args, kwargs, "id", const_cast<char**>(names), &n, &rtol)) return -1;
-  if (n < 1 || n > kMaxActuated) {
-    PyErr_Format(PyExc_ValueError, "n_act %d: must be in [1, %d]", n, kMaxActuated);
+  if (n != kN) {
+    PyErr_Format(PyExc_ValueError, "n_act %d: must be %d (the kernel is compiled for Dreamer's actuated joints)", n,
+                 kN);
     return -1;
   }
   if (!(rtol >= 0.0 && rtol < 1.0)) {
@@ -93,16 +98,12 @@ int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
   new (&self->phi) decltype(self->phi)();
   new (&self->null) decltype(self->null)();
   new (&self->cols) decltype(self->cols)();
-  new (&self->j_prec) decltype(self->j_prec)();
-  new (&self->phi_jt) decltype(self->phi_jt)();
-  new (&self->lam) decltype(self->lam)();
   new (&self->prev_proj) decltype(self->prev_proj)();
   self->prev_rank = -1;
-  self->n = n;
   self->rank_rtol = rtol;
-  self->rows = self->row = self->dim = 0;
+  self->rows = self->row = 0;
   self->has_null = false;
-  self->cols.setZero(n, 3);
+  self->cols.setZero();
   return 0;
 }
 
@@ -112,7 +113,7 @@ PyObject* hierarchy_start(HierarchyObject* self, PyObject* args) {
   if (!PyArg_ParseTuple(args, "OOOOOOO", &jacs_obj, &drifts_obj, &g_obj, &v_obj, &phi_obj, &c_obj, &xdot_obj)) {
     return nullptr;
   }
-  const int n = self->n;
+  const int n = kN;
   Buffer gb, vb, pb, cb, xb;
   if (!gb.get(g_obj, "unbar", -1, n, false)) return nullptr;
   const Py_ssize_t nv = gb.rows();
@@ -178,53 +179,13 @@ PyObject* hierarchy_start(HierarchyObject* self, PyObject* args) {
   Py_RETURN_NONE;
 }
 
-// Damped pseudo-inverse of the level's metric (control_core.linalg.psd_pinv's rule) and its rank; the
-// orthogonal projector onto the kept range into proj unless null (NaN throughout for a non-finite metric).
-int project_level(HierarchyObject* self, int dim, double threshold, Mat<kMaxActuated, kMaxActuated>* proj) {
-  self->dim = dim;
-  if (self->has_null) {
-    self->j_prec.noalias() = self->j.middleRows(self->row, dim) * self->null;
-  } else {
-    self->j_prec = self->j.middleRows(self->row, dim);
-  }
-  self->phi_jt.noalias() = self->phi * self->j_prec.transpose();
-  Mat<kMaxActuated, kMaxActuated> metric;
-  metric.noalias() = self->j_prec * self->phi_jt;
-  const double scale = self->sizes.segment(self->row, dim).sum();
-
-  Eigen::SelfAdjointEigenSolver<Mat<kMaxActuated, kMaxActuated>> eig(metric);  // reads the lower triangle
-  if (eig.info() != Eigen::Success) {  // a non-finite metric: NaN out, the controller's guard holds
-    self->lam.setConstant(dim, dim, std::numeric_limits<double>::quiet_NaN());
-    if (proj != nullptr) proj->setConstant(dim, dim, std::numeric_limits<double>::quiet_NaN());
-    return 0;
-  }
-  const auto& values = eig.eigenvalues();  // ascending
-  const auto& vecs = eig.eigenvectors();
-  const double s_max = std::max(values(dim - 1), 1e-300);
-  const double cut = self->rank_rtol * std::max(s_max, scale);
-  // s / (s^2 + lam^2) with lam^2 = (t s_max)^2 - s^2 below t s_max: s / max(s^2, (t s_max)^2).
-  const double floor = std::max((threshold * s_max) * (threshold * s_max), 1e-300);
-  Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxActuated, 1> s_inv(dim);
-  int rank = 0;
-  for (int i = 0; i < dim; ++i) {
-    const double x = values(i);
-    s_inv(i) = x > cut ? x / std::max(x * x, floor) : 0.0;
-    rank += x > cut;
-  }
-  self->lam.noalias() = vecs * s_inv.asDiagonal() * vecs.transpose();
-  if (proj != nullptr) {  // kept directions are the last `rank` (ascending order)
-    proj->noalias() = vecs.rightCols(rank) * vecs.rightCols(rank).transpose();
-  }
-  return rank;
-}
-
 // The posture's self-motion law (control_core.posture states it and its Lyapunov property):
 // v = (ke Phi X - kp xdot + Phi_dot X) / kv with X = -kp e - kv xdot.
 template <typename P, typename D>
 void self_motion_law(const P& phi, const D& phi_dot, const double* error, const double* xdot, double kp, double kv,
                      double ke, double* out) {
   const int dim = static_cast<int>(phi.rows());
-  using Vec = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxActuated, 1>;
+  using Vec = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kN, 1>;
   const Eigen::Map<const Eigen::VectorXd> e(error, dim), rate(xdot, dim);
   const Vec x = -kp * e - kv * rate;
   Eigen::Map<Eigen::VectorXd>(out, dim) = (ke * (phi * x) - kp * rate + phi_dot * x) / kv;
@@ -243,9 +204,9 @@ PyObject* self_motion(PyObject*, PyObject* args) {
   Buffer phi, phi_dot, error, xdot, out;
   if (!phi.get(p_obj, "phi", -1, -1, false)) return nullptr;
   const Py_ssize_t dim = phi.rows();
-  if (dim < 1 || dim > kMaxActuated || phi.cols() != dim) {
+  if (dim < 1 || dim > kN || phi.cols() != dim) {
     PyErr_Format(PyExc_ValueError, "phi: (%zd, %zd), a square matrix of at most %d rows", dim, phi.cols(),
-                 kMaxActuated);
+                 kN);
     return nullptr;
   }
   if (!phi_dot.get(d_obj, "phi_dot", dim, dim, false) || !error.get(e_obj, "error", dim, 1, false) ||
@@ -265,7 +226,13 @@ PyObject* self_motion(PyObject*, PyObject* args) {
 struct Level {
   int dim;
   double threshold;
-  bool yields[kMaxActuated];  // per row: its columns 0 and 1 take column 2's value (the hold without the external force)
+  bool yields[kN];  // per row: its columns 0 and 1 take column 2's value (the hold without the external force)
+};
+
+// The self-motion law's inputs (the error of its level, its gains and the period).
+struct SelfMotion {
+  const double* error;
+  double kp, kv, ke, dt;
 };
 
 // yields: False, True or a (dim,) bool array, into out (dim); false with a TypeError naming the level.
@@ -287,28 +254,91 @@ bool parse_yields(PyObject* obj, int dim, Py_ssize_t level, bool* out) {
   return fits;
 }
 
-// The open level's torque on the three columns, and the null space for the levels below it unless last.
-void apply_level(HierarchyObject* self, const double* a_ref, const bool* yields, bool last) {
-  const int dim = self->dim;
-  Mat<kMaxActuated, 3> rhs;
-  rhs.noalias() = -self->j_phi.middleRows(self->row, dim) * self->cols;  // minus what the higher levels do
-  rhs += self->biases.middleRows(self->row, dim);
-  for (int i = 0; i < dim; ++i) {
+// One level of Dim rows at self->row, and its rank: the damped pseudo-inverse of its metric
+// (control_core.linalg.psd_pinv's rule; NaN throughout for a non-finite metric), the self-motion law
+// on its projector if sm is set (written into a_ref), the projector into proj_out unless null, its
+// torque on the three columns, and the null space for the levels below it unless last.
+template <int Dim>
+int run_level(HierarchyObject* self, double threshold, double* a_ref, const bool* yields, bool last,
+              const SelfMotion* sm, double* proj_out) {
+  using Dd = Eigen::Matrix<double, Dim, Dim>;
+  Eigen::Matrix<double, Dim, kN> j_prec;
+  if (self->has_null) {
+    j_prec = self->j.template middleRows<Dim>(self->row).lazyProduct(self->null);
+  } else {
+    j_prec = self->j.template middleRows<Dim>(self->row);
+  }
+  Eigen::Matrix<double, kN, Dim> phi_jt;
+  phi_jt = self->phi.lazyProduct(j_prec.transpose());
+  Dd metric;
+  metric = j_prec.lazyProduct(phi_jt);
+  const double scale = self->sizes.template segment<Dim>(self->row).sum();
+
+  Dd lam, proj;
+  int rank = 0;
+  // One solver of dynamic size for every level: a fixed-size one per size took minutes to compile.
+  const Mat<kN, kN> dynamic_metric = metric;
+  Eigen::SelfAdjointEigenSolver<Mat<kN, kN>> eig(dynamic_metric);  // reads the lower triangle
+  if (eig.info() != Eigen::Success) {  // a non-finite metric: NaN out, the controller's guard holds
+    lam.setConstant(std::numeric_limits<double>::quiet_NaN());
+    proj.setConstant(std::numeric_limits<double>::quiet_NaN());
+  } else {
+    const auto& values = eig.eigenvalues();  // ascending
+    const Dd vecs = eig.eigenvectors();
+    const double s_max = std::max(values(Dim - 1), 1e-300);
+    const double cut = self->rank_rtol * std::max(s_max, scale);
+    // s / (s^2 + lam^2) with lam^2 = (t s_max)^2 - s^2 below t s_max: s / max(s^2, (t s_max)^2).
+    const double floor = std::max((threshold * s_max) * (threshold * s_max), 1e-300);
+    Eigen::Matrix<double, Dim, 1> s_inv;
+    for (int i = 0; i < Dim; ++i) {
+      const double x = values(i);
+      s_inv(i) = x > cut ? x / std::max(x * x, floor) : 0.0;
+      rank += x > cut;
+    }
+    lam = (vecs * s_inv.asDiagonal()).lazyProduct(vecs.transpose());
+    if (sm != nullptr || proj_out != nullptr) {  // kept directions are the last `rank` (ascending order)
+      proj.noalias() = vecs.rightCols(rank) * vecs.rightCols(rank).transpose();
+    }
+  }
+  if (sm != nullptr) {  // Phi_dot by a backward difference; across a rank change Phi jumps, which is no rate
+    Dd proj_dot = Dd::Zero();
+    if (self->prev_rank == rank && self->prev_proj.rows() == Dim) proj_dot.noalias() = (proj - self->prev_proj) / sm->dt;
+    self->prev_proj = proj;
+    self->prev_rank = rank;
+    self_motion_law(proj, proj_dot, sm->error, self->xdot.data() + self->row, sm->kp, sm->kv, sm->ke, a_ref);
+  }
+  if (proj_out != nullptr) RowMapMut(proj_out, Dim, Dim) = proj;
+
+  Eigen::Matrix<double, Dim, 3> rhs;
+  rhs = -self->j_phi.template middleRows<Dim>(self->row).lazyProduct(self->cols);  // minus what the higher levels do
+  rhs += self->biases.template middleRows<Dim>(self->row);
+  for (int i = 0; i < Dim; ++i) {
     if (yields[i]) rhs(i, 0) = rhs(i, 1) = rhs(i, 2);
     rhs(i, 0) += a_ref[i];
   }
-  Mat<kMaxActuated, 3> force;
-  force.noalias() = self->lam * rhs;
-  self->cols.noalias() += self->j_prec.transpose() * force;  // J*_{k|prec}^T Lambda*_{k|prec} rhs
+  Eigen::Matrix<double, Dim, 3> force;
+  force = lam.lazyProduct(rhs);
+  self->cols += j_prec.transpose().lazyProduct(force);  // J*_{k|prec}^T Lambda*_{k|prec} rhs
   if (!last) {  // N*_prec -= Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
-    Mat<kMaxActuated, kMaxActuated> jbar;
-    jbar.noalias() = self->phi_jt * self->lam;
-    if (!self->has_null) self->null.setIdentity(self->n, self->n);
-    self->null.noalias() -= jbar * self->j_prec;
+    Eigen::Matrix<double, kN, Dim> jbar;
+    jbar = phi_jt.lazyProduct(lam);
+    if (!self->has_null) self->null.setIdentity();
+    self->null -= jbar.lazyProduct(j_prec);
     self->has_null = true;
   }
-  self->row += dim;
+  self->row += Dim;
+  return rank;
 }
+
+using LevelFunction = int (*)(HierarchyObject*, double, double*, const bool*, bool, const SelfMotion*, double*);
+
+template <int... D>
+constexpr std::array<LevelFunction, sizeof...(D)> level_functions(std::integer_sequence<int, D...>) {
+  return {&run_level<D + 1>...};
+}
+
+// run_level<dim> for dim = 1..kN.
+constexpr auto kLevelFunctions = level_functions(std::make_integer_sequence<int, kN>());
 
 PyObject* hierarchy_solve(HierarchyObject* self, PyObject* args) {
   PyObject *levels_obj, *a_obj, *cols_obj, *sm_obj, *proj_obj;
@@ -328,9 +358,9 @@ PyObject* hierarchy_solve(HierarchyObject* self, PyObject* args) {
     PyObject* yields;
     Level& level = levels[k];
     ok = PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, k), "idO", &level.dim, &level.threshold, &yields) != 0;
-    if (ok && (level.dim < 1 || level.dim > self->n || rows + level.dim > self->rows)) {
+    if (ok && (level.dim < 1 || level.dim > kN || rows + level.dim > self->rows)) {
       PyErr_Format(PyExc_ValueError, "levels[%zd]: %d rows at row %d: the stacked rows are %d (at most %d per level)",
-                   k, level.dim, rows, self->rows, self->n);
+                   k, level.dim, rows, self->rows, kN);
       ok = false;
     }
     ok = ok && parse_yields(yields, level.dim, k, level.yields);
@@ -343,22 +373,23 @@ PyObject* hierarchy_solve(HierarchyObject* self, PyObject* args) {
     return nullptr;
   }
   Buffer a, cols_out, error;
-  if (!a.get(a_obj, "a_ref", rows, 1, true) || !cols_out.get(cols_obj, "cols_out", self->n, 3, true)) return nullptr;
+  if (!a.get(a_obj, "a_ref", rows, 1, true) || !cols_out.get(cols_obj, "cols_out", kN, 3, true)) return nullptr;
   int sm_level = -1;
-  double kp = 0.0, kv = 0.0, ke = 0.0, dt = 0.0;
+  SelfMotion sm{nullptr, 0.0, 0.0, 0.0, 0.0};
   if (sm_obj != Py_None) {
     PyObject* e_obj;
-    if (!PyArg_ParseTuple(sm_obj, "iOdddd", &sm_level, &e_obj, &kp, &kv, &ke, &dt)) return nullptr;
+    if (!PyArg_ParseTuple(sm_obj, "iOdddd", &sm_level, &e_obj, &sm.kp, &sm.kv, &sm.ke, &sm.dt)) return nullptr;
     if (sm_level < 0 || sm_level >= count) {
       PyErr_Format(PyExc_ValueError, "self_motion level %d: must be in [0, %zd)", sm_level, count);
       return nullptr;
     }
-    if (!(kv > 0.0 && dt > 0.0)) {
-      PyErr_Format(PyExc_ValueError, "self_motion kv %s, dt %s: both must be > 0", control_core::number(kv).c_str(),
-                   control_core::number(dt).c_str());
+    if (!(sm.kv > 0.0 && sm.dt > 0.0)) {
+      PyErr_Format(PyExc_ValueError, "self_motion kv %s, dt %s: both must be > 0", control_core::number(sm.kv).c_str(),
+                   control_core::number(sm.dt).c_str());
       return nullptr;
     }
     if (!error.get(e_obj, "self_motion error", levels[sm_level].dim, 1, false)) return nullptr;
+    sm.error = error.data();
   }
   Buffer projs[kMaxRows];
   if (proj_obj != Py_None) {
@@ -376,32 +407,17 @@ PyObject* hierarchy_solve(HierarchyObject* self, PyObject* args) {
 
   PyObject* ranks = PyTuple_New(count);
   if (ranks == nullptr) return nullptr;
-  self->cols.setZero(self->n, 3);
+  self->cols.setZero();
   self->row = 0;
   self->has_null = false;
   for (int k = 0; k < count; ++k) {
-    const int dim = levels[k].dim;
-    double* a_level = a.data() + self->row;
-    Mat<kMaxActuated, kMaxActuated> proj;
-    const bool self_motion = k == sm_level;
-    const bool want_proj = self_motion || projs[k].data() != nullptr;
-    const int rank = project_level(self, dim, levels[k].threshold, want_proj ? &proj : nullptr);
-    if (self_motion) {  // Phi_dot by a backward difference; across a rank change Phi jumps, which is no rate
-      Mat<kMaxActuated, kMaxActuated> proj_dot;
-      if (self->prev_rank == rank && self->prev_proj.rows() == dim) {
-        proj_dot.noalias() = (proj - self->prev_proj) / dt;
-      } else {
-        proj_dot.setZero(dim, dim);
-      }
-      self->prev_proj = proj;
-      self->prev_rank = rank;
-      self_motion_law(proj, proj_dot, error.data(), self->xdot.data() + self->row, kp, kv, ke, a_level);
-    }
-    if (projs[k].data() != nullptr) RowMapMut(projs[k].data(), dim, dim) = proj;
-    apply_level(self, a_level, levels[k].yields, k == count - 1);  // the last level's null space: unused
+    const Level& level = levels[k];
+    const int rank = kLevelFunctions[level.dim - 1](self, level.threshold, a.data() + self->row, level.yields,
+                                                    k == count - 1,  // the last level's null space: unused
+                                                    k == sm_level ? &sm : nullptr, projs[k].data());
     PyTuple_SET_ITEM(ranks, k, PyLong_FromLong(rank));
   }
-  RowMapMut(cols_out.data(), self->n, 3) = self->cols;
+  RowMapMut(cols_out.data(), kN, 3) = self->cols;
   return ranks;
 }
 

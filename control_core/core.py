@@ -521,7 +521,8 @@ class ControlCore:
         tau = np.where(enable, out.tau, 0.0)
         if self._feedback_ok:  # a malformed cycle holds the last torque, traction's included
             self._traction(fb, tau, enable)
-        tau[UPPER] *= self._ramp
+        if self._ramp < 1.0:
+            tau[UPPER] *= self._ramp
         if self._fade_left > 0:
             weight = self._fade_left / CROSSFADE_S
             tau = np.where(enable, weight * self._fade_from + (1.0 - weight) * tau, 0.0)

@@ -95,9 +95,13 @@ class Task(ABC):
         follows the goal's through two first-order stages of this weight per call, so that it starts
         with zero slope (a goal that starts moving at once would otherwise step the torque)."""
         new = self._checked_goal(goal)
-        self._goal_rate += smoothing * ((new - self.goal) / dt - self._goal_rate)
-        self.goal_velocity = self.goal_velocity + smoothing * (self._goal_rate - self.goal_velocity)
-        self.goal = new
+        rate, velocity = [], []  # in floats: at 3 entries, numpy's eight calls cost more than the arithmetic
+        old = zip(self.goal.tolist(), self._goal_rate.tolist(), self.goal_velocity.tolist(), strict=True)
+        for n, (g, r, v) in zip(new.tolist(), old, strict=True):
+            r += smoothing * ((n - g) / dt - r)
+            rate.append(r)
+            velocity.append(v + smoothing * (r - v))
+        self._goal_rate, self.goal_velocity, self.goal = np.array(rate), np.array(velocity), new
 
     @abstractmethod
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
