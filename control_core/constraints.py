@@ -142,7 +142,7 @@ class ConstrainedDynamics:
 
     def velocity_from_actuated(self, qdot_act: np.ndarray) -> np.ndarray:
         """qdot (nv,) consistent with the constraints from the actuated velocities (12,) (eq. 15)."""
-        return self.unbar_c @ qdot_act
+        return self.unbar_c.dot(qdot_act)  # ndarray.dot: half of @'s dispatch at this size, every tick
 
     def update(self) -> None:
         """M_r, phi* (12, 12) and the reduced bias acceleration w = phi* G^T (b + g) (12,) at the dynamics' state.

@@ -137,7 +137,8 @@ TRACTION_HOLD_S = 0.05
 UPPER = slice(3, 12)  # waist, hip, arm in actuated order
 # What a tick reports for a level that did not run (read-only: shared by every report).
 _NO_COM, _NO_HAND, _NO_POSTURE = (np.full(n, np.nan) for n in (2, 3, 9))
-for _unset in (_NO_COM, _NO_HAND, _NO_POSTURE):
+_COM_TARGET = np.zeros(2)  # the COM over the middle of the support
+for _unset in (_NO_COM, _NO_HAND, _NO_POSTURE, _COM_TARGET):
     _unset.setflags(write=False)
 WHEELS = slice(0, 3)
 
@@ -163,7 +164,8 @@ def _scaled(gains: Gains, factors: tuple[float, float]) -> tuple[float, float]:
 def feedback_is_sane(fb: BusFeedback) -> bool:
     """Finite encoders, rates and gyro, and a unit IMU quaternion (within 10 %)."""
     quat = fb.imu_quat
-    return all_finite(fb.position, fb.velocity, quat, fb.imu_gyro) and 0.81 < quat @ quat < 1.21
+    # ndarray.dot here and on the rest of the 1 kHz path: half of @'s dispatch cost at these sizes.
+    return all_finite(fb.position, fb.velocity, quat, fb.imu_gyro) and 0.81 < quat.dot(quat) < 1.21
 
 
 class TickReport(NamedTuple):
@@ -210,6 +212,7 @@ class ControlCore:
         self._target_rate = 0.0  # its rate, m/s, low-passed
         self._target_rate_weight = 1.0 - math.exp(-dt / TARGET_RATE_TAU_S)
         self._glided_s = 0.0  # how long the posture goal has been at the nominal while shaping
+        self._at_target: dict = {}  # task -> its goal array when that was set on the task's fixed target
         self.controller = WholeBodyController(
             self.cons, self._tasks(), cm.torque_limits, dt, posture_mode=intent.posture_mode
         )
@@ -302,18 +305,25 @@ class ControlCore:
         if hand_target is None:
             hand_target = self._guide_rest_target() if self._hand_mode is HandMode.GUIDE else self._held_world_goal
         for task, target, speed in (
-            (self.com, np.zeros(2), COM_GOAL_SPEED),
+            (self.com, _COM_TARGET, COM_GOAL_SPEED),
             (hand, hand_target, self._hand_goal_speed(hand_target, switched)),
             (self.posture, NOMINAL_POSTURE, POSTURE_GOAL_SPEED),
         ):
+            # COM and posture on their fixed targets since their goals last moved: nothing to glide. (Any
+            # other setting of a goal replaces its array, so the identity tells.)
+            if task.goal is self._at_target.get(task):
+                continue
             step = target - task.goal
-            dist = math.sqrt(step @ step)
+            dist = math.sqrt(step.dot(step))
             limit = speed * self.dt
             goal = target if dist <= limit else task.goal + step * (limit / dist)
             if task is hand:  # the operator's moving goal: its rate is fed forward
                 task.move_goal(goal, self.dt, self._glide)
-            elif dist > 0.0:  # COM and posture only glide to fixed targets after enabling
+                continue
+            if dist > 0.0:  # COM and posture only glide to fixed targets after enabling
                 task.set_goal(goal)
+            if goal is target:
+                self._at_target[task] = task.goal
         self._glide_gains(intent)
 
     def _hand_goal_speed(self, target: np.ndarray, switched: bool) -> float:
@@ -382,7 +392,7 @@ class ControlCore:
         grip (seen: 10 cm at the ramp's foot, which stretched the grip to its cap)."""
         h0, h1 = self.dyn.heading_direction()
         x, y, z = self._guide_rest.tolist()
-        return self.dyn.base_rotation().T @ np.array([h0 * x - h1 * y, h1 * x + h0 * y, z])
+        return np.array([h0 * x - h1 * y, h1 * x + h0 * y, z]).dot(self.dyn.base_rotation())  # R^T v
 
     def _glide_gains(self, intent: Intent) -> None:
         guide = self._hand_mode is HandMode.GUIDE
@@ -485,7 +495,7 @@ class ControlCore:
             self.hand_force.reset()
             return
         force = self.hand_force.update(self.estimator.qdot_act, fb.torque)
-        self.cons.set_external(self.dyn.frame_jacobian(self.cm.hand_frame)[:3].T @ force)
+        self.cons.set_external(force.dot(self.dyn.frame_jacobian(self.cm.hand_frame)[:3]))  # J_hand^T F
 
     def control(self, fb: BusFeedback, est: EstimatedState) -> tuple[DriveCommand, TickReport]:
         """Phase 2: the drive commands for the estimated state."""
@@ -509,7 +519,7 @@ class ControlCore:
             # made it lag the goal (slope-goal: COM 47 mm).
             swing = None
             if self._hand_mode is HandMode.GUIDE:
-                off = math.sqrt(self._last_com_error @ self._last_com_error) - LEAD_SWING_FREE_M
+                off = math.sqrt(self._last_com_error.dot(self._last_com_error)) - LEAD_SWING_FREE_M
                 swing = LEAD_LOAD_SWING + LEAD_SWING_PER_M * max(0.0, off)
             self.controller.max_load_swing = swing
             out = self.controller.compute()
@@ -550,7 +560,7 @@ class ControlCore:
         # repeat work the controller does anyway.
         fx, fy, _ = self.hand_force.force.tolist()
         pull = math.hypot(fx, fy)
-        led = math.sqrt(self._last_hand_error @ self._last_hand_error) > UNPARK_HAND_ERROR or pull > LEAD_FORCE
+        led = math.sqrt(self._last_hand_error.dot(self._last_hand_error)) > UNPARK_HAND_ERROR or pull > LEAD_FORCE
         # The base drives toward the pull (an admittance): rolling with it alone, the robot stalled
         # where the floor's slope changes under it (seen: held at the ramp's foot by a 60 N pull).
         self.base.goal_velocity = np.array([LEAD_ADMITTANCE * fx, LEAD_ADMITTANCE * fy, 0.0])

@@ -66,7 +66,7 @@ class HandForceObserver:
                     [min(max(f + w * (r - f), -top), top) for f, r in zip(last, raw.tolist(), strict=True)]
                 )
         dyn = cons.dyn
-        hand = dyn.frame_jacobian(dyn.cm.hand_frame)[:3] @ cons.unbar_c
+        hand = dyn.frame_jacobian(dyn.cm.hand_frame)[:3].dot(cons.unbar_c)  # ndarray.dot: half of @'s dispatch
         # Copies: the reduction's outputs are views that the next tick overwrites.
         self._previous = (cons.reduced_mass.copy(), cons.reduced_bias.copy(), hand, qdot_act.copy())
         return self.force
