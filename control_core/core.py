@@ -416,7 +416,8 @@ class ControlCore:
             self._start_crossfade()
 
     def _gain_targets(self, intent: Intent, guide: bool) -> list[tuple[object, str, float, float]]:
-        """(owner, attribute, kp, kv) of every task gain not on its target for this intent and mode."""
+        """(owner, attribute, kp, kv) of every task gain's target for this intent and mode (the glide
+        drops those already on theirs at its first step)."""
         com, heading = intent.com_gains, intent.heading_gains
         if guide:  # led by the hand: a stiffer, less damped COM (LEAD_COM_GAINS)
             com = _scaled(com, LEAD_COM_GAINS)
@@ -427,19 +428,14 @@ class ControlCore:
         damping = max(intent.base_damping, LEAD_DAMPING) if guide else intent.base_damping
         base_heading = (heading.kp, heading.kv) if guide else (0.0, intent.base_damping)
         hand, posture = intent.hand_gains, intent.posture_gains
-        targets = (
-            (self.com, "gains", com),
-            (self.guide, "gains", (hand.kp, hand.kv)),
-            (self.world_hand, "gains", _scaled(hand, GOAL_HAND_GAINS)),  # goal mode's hand
-            (self.posture, "gains", (posture.kp, posture.kv)),
-            (self.heading, "gains", (heading.kp, heading.kv)),
-            (self.base, "gains", (PARK_KP if self._parked else 0.0, damping)),
-            (self.base, "heading_gains", base_heading),
-        )
         return [
-            (owner, name, kp, kv)
-            for owner, name, (kp, kv) in targets
-            if (getattr(owner, name).kp, getattr(owner, name).kv) != (kp, kv)
+            (self.com, "gains", *com),
+            (self.guide, "gains", hand.kp, hand.kv),
+            (self.world_hand, "gains", *_scaled(hand, GOAL_HAND_GAINS)),  # goal mode's hand
+            (self.posture, "gains", posture.kp, posture.kv),
+            (self.heading, "gains", heading.kp, heading.kv),
+            (self.base, "gains", PARK_KP if self._parked else 0.0, damping),
+            (self.base, "heading_gains", *base_heading),
         ]
 
     def _start_crossfade(self) -> None:

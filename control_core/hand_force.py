@@ -29,20 +29,19 @@ import numpy as np
 from control_core._constraints import residual_force
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
+from control_core.low_pass import low_pass_weight
 
 
 class HandForceObserver:
     """F (3,) N, world axes, at the model's hand point; call update() once a tick after the constraints."""
 
     def __init__(self, constraints: ConstrainedDynamics, dt: float, cutoff_hz: float = 5.0, max_force: float = 150.0):
-        if not (math.isfinite(cutoff_hz) and 0.0 < cutoff_hz < 0.5 / dt):
-            raise ConfigError("hand force cutoff_hz", cutoff_hz, f"a frequency in (0, {0.5 / dt:g}) Hz")
         if not (math.isfinite(max_force) and max_force > 0.0):
             raise ConfigError("hand force max_force", max_force, "a force > 0 N")
         self.cons = constraints
         self.dt = dt
         self.max_force = max_force
-        self._weight = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
+        self._weight = low_pass_weight(cutoff_hz, dt, "hand force cutoff_hz")
         self.force = np.zeros(3)
         self._raw = np.zeros(3)  # the unfiltered estimate of the last period
         self._previous: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None

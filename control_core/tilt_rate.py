@@ -22,24 +22,20 @@ and why it asks for the pair led by the hand only.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from control_core.errors import ConfigError
+from control_core.low_pass import low_pass_weight
 
 
 class TiltRate:
     """Roll and pitch rate (2,) rad/s, base axes, from the gyro's first two components."""
 
     def __init__(self, dt: float, slow_hz: float, fast_hz: float) -> None:
-        for name, hz in (("slow_hz", slow_hz), ("fast_hz", fast_hz)):
-            if not (math.isfinite(hz) and 0.0 < hz < 0.5 / dt):
-                raise ConfigError(f"tilt rate {name}", hz, f"a frequency in (0, {0.5 / dt:g}) Hz")
+        self._slow_weight = low_pass_weight(slow_hz, dt, "tilt rate slow_hz")
+        self._fast_weight = low_pass_weight(fast_hz, dt, "tilt rate fast_hz")
         if not slow_hz < fast_hz:
             raise ConfigError("tilt rate slow_hz", slow_hz, f"below fast_hz = {fast_hz:g} Hz")
-        self._slow_weight = 1.0 - math.exp(-2.0 * math.pi * slow_hz * dt)
-        self._fast_weight = 1.0 - math.exp(-2.0 * math.pi * fast_hz * dt)
         # In floats: at two entries numpy's calls cost more than the arithmetic (1 kHz path).
         self._slow = (0.0, 0.0)
         self._fast = (0.0, 0.0)
