@@ -109,14 +109,21 @@ def test_goal_mode_holds_the_heading_and_reaches_the_goal_over_the_transition(go
     assert odometry <= ODOMETRY_BOUND_M
 
 
+def _no_constant(name: str):
+    raise AssertionError(f"metrics.json holds {name}, which is not JSON")
+
+
 def test_outputs_are_written(transition_run, tmp_path):
     m = metrics(transition_run, "slope-guide")
     write_outputs(transition_run, m, tmp_path)
-    saved = json.loads((tmp_path / "metrics.json").read_text())
+    saved = json.loads((tmp_path / "metrics.json").read_text(), parse_constant=_no_constant)  # strict JSON
     for key in ("com_error_max_m", "min_wheel_normal_force_n", "biart_error_max_rad", "model_path", "realtime_factor"):
         assert key in saved
     assert saved["path"] == "bridge (sim topology)", "scenarios reach the robot through the CAN bridge"
     assert saved["bridge_faults"] == {} and saved["bridge_incomplete_cycles"] == 0
+    phases = saved["phases"]
+    assert all(p["start_s"] <= p["end_s"] for p in phases), "every phase ends (the last where the run did)"
+    assert [p["end_s"] for p in phases[:-1]] == [p["start_s"] for p in phases[1:]]
     trajectory = np.load(tmp_path / "trajectory.npz")
     assert trajectory["qpos"].shape == (len(trajectory["time"]), 56)
     assert (tmp_path / "report.png").stat().st_size > 10_000

@@ -302,7 +302,8 @@ def metrics(run: ScenarioRun, name: str) -> dict:
         "heading_change_max_deg": heading_change_max_deg(a["qpos"][driven]),
         "max_tilt_deg": float(tilt_deg(a["qpos"]).max()),
         "model_path": str(run.world.scene_path),
-        "phases": [asdict(p) for p in phases],
+        # The last phase is still open when the run ends: it ends there (JSON has no NaN).
+        "phases": [asdict(p) | {"end_s": _phase_end(p, t)} for p in phases],
         "control_step_median_us": 1e6 * (stats.phases["estimate"].median_s + stats.phases["control"].median_s),
     }
     m["tipped"] = m["max_tilt_deg"] > TIP_DEG
@@ -316,6 +317,11 @@ def metrics(run: ScenarioRun, name: str) -> dict:
         err = np.linalg.norm(a["hand"] - a["grip"], axis=1)
         m["hand_goal_error_at_phase_ends_m"] = [float(err[np.searchsorted(t, e) - 1]) for e in ends]
     return m
+
+
+def _phase_end(phase: Phase, t: np.ndarray) -> float:
+    """When the phase ended (s): its end, or for the one still open, the run's last tick (or its start)."""
+    return phase.end_s if not math.isnan(phase.end_s) else max(phase.start_s, float(t[-1]))
 
 
 def tilt_deg(qpos: np.ndarray) -> np.ndarray:
@@ -335,7 +341,8 @@ def heading_change_max_deg(qpos: np.ndarray) -> float:
 
 def write_outputs(run: ScenarioRun, m: dict, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
+    # Strict JSON (a browser's JSON.parse refuses NaN): a non-finite metric is an error here, not a bad file.
+    (out / "metrics.json").write_text(json.dumps(m, indent=2, allow_nan=False) + "\n")
     np.savez_compressed(out / "trajectory.npz", **run.rec.arrays())
     _report(run, m, out / "report.png")
 
@@ -368,13 +375,15 @@ def _report(run: ScenarioRun, m: dict, path: Path) -> None:
     colours = ["#eeeeee", "#e0ecf8", "#fdf0d5", "#e3f4e1", "#f6e1e1", "#ece1f6", "#f0f0f0"]
     for ax in axes:
         for i, p in enumerate(run.phases):
-            end = p.end_s if not math.isnan(p.end_s) else t[-1]
-            ax.axvspan(p.start_s, end, color=colours[i % len(colours)], zorder=0)
+            ax.axvspan(p.start_s, _phase_end(p, t), color=colours[i % len(colours)], zorder=0)
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper right", fontsize=8)
-    for p in run.phases:
-        axes[0].text(p.start_s, axes[0].get_ylim()[1], p.name, fontsize=7, va="top")
+    # Names on two rows: short phases ("upper body on", 1 s) would print over their neighbours'.
+    for i, p in enumerate(run.phases):
+        axes[0].text(
+            p.start_s, 0.99 - 0.07 * (i % 2), p.name, fontsize=7, va="top", transform=axes[0].get_xaxis_transform()
+        )
     fig.suptitle(
         f"{m['scenario']}: COM error max {1e3 * m['com_error_max_m']:.1f} mm, "
         f"travel {m['base_travel_m']:.2f} m, min wheel load {m['min_wheel_normal_force_n']:.0f} N"
