@@ -166,17 +166,21 @@ PyGetSetDef block_getset[] = {
      "{name: (offset, rows, cols)}: where each output lies in the block of doubles", nullptr},
     {nullptr, nullptr, nullptr, nullptr, nullptr}};
 
-// A module holding `type` under `name` (the type readied first), or nullptr with the Python error set.
-inline PyObject* module_with_type(PyModuleDef* def, PyTypeObject* type, const char* name) {
-  if (PyType_Ready(type) < 0) return nullptr;
-  PyObject* m = PyModule_Create(def);
-  if (m == nullptr) return nullptr;
+// `type` (readied first) into module `m` under `name`: 0, or -1 with the Python error set.
+inline int add_type(PyObject* m, PyTypeObject* type, const char* name) {
+  if (PyType_Ready(type) < 0) return -1;
   Py_INCREF(type);
   if (PyModule_AddObject(m, name, reinterpret_cast<PyObject*>(type)) < 0) {
     Py_DECREF(type);
-    Py_DECREF(m);
-    return nullptr;
+    return -1;
   }
+  return 0;
+}
+
+// A module holding `type` under `name`, or nullptr with the Python error set.
+inline PyObject* module_with_type(PyModuleDef* def, PyTypeObject* type, const char* name) {
+  PyObject* m = PyModule_Create(def);
+  if (m != nullptr && add_type(m, type, name) < 0) Py_CLEAR(m);
   return m;
 }
 

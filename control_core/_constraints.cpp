@@ -11,7 +11,9 @@
 //   r.set_external(force (nv,)): a known external generalized force this tick
 //   r.normal_forces(normal_rows (3, nv), normal_act (3, n), torques (n, k), out (3, k)): the wheel normal
 //     forces the model predicts under k torque vectors
-//   residual_force(...): the operator's force from the reduced dynamics' residual (control_core.hand_force)
+//   h = HandResidual(n, dt, weight, max_force): the operator's force at the hand from the reduced dynamics'
+//     residual (control_core.hand_force), kept across ticks
+//   h.update(reduction, jacobian (3, nv), qdot (n,), tau (n,), out (3,)); h.reset()
 //
 // free: 1.0 where the actuated coordinate moves, 0.0 where it is braked (its row and column of phi*
 // are zero). A reduced mass that is not positive definite (or not finite) gives NaN in phi*, which the
@@ -20,6 +22,8 @@
 #include "_buffer.hpp"
 
 #include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
 #include <limits>
 #include <memory>
 #include <string>
@@ -171,46 +175,126 @@ PyObject* reduction_normal_forces(ReductionObject* self, PyObject* args) {
   Py_RETURN_NONE;
 }
 
-// F (3,) from r = M_r (qdot - qdot_before) / dt + G^T (b + g) - tau through the dynamically consistent
-// inverse of a point's J* (3, n): F = (J* phi* J*^T)^-1 J* phi* r (control_core.hand_force). False, with
-// out left as it was, when the point's metric is singular or anything is not finite.
-PyObject* residual_force(PyObject*, PyObject* args) {
-  PyObject *m_obj, *b_obj, *j_obj, *p_obj, *q_obj, *qb_obj, *t_obj, *o_obj;
-  double dt;
-  if (!PyArg_ParseTuple(args, "OOOOOOdOO", &m_obj, &b_obj, &j_obj, &p_obj, &q_obj, &qb_obj, &dt, &t_obj, &o_obj)) {
-    return nullptr;
+// The operator's force at the hand (control_core.hand_force). Each update reads the residual of the
+// period that just ended, r = M_r (qdot - qdot_before) / dt + G^T (b + g) - tau, with the terms of the tick
+// that began it (M_r, G^T (b + g), the hand's J* = J G), as a force at the point through this tick's phi*:
+// F = (J* phi* J*^T)^-1 J* phi* r; low-passes it (weight a tick) and clips it at +-max_force per axis, then
+// keeps this tick's terms for the next. A singular hand metric or anything not finite keeps the last
+// estimate. Compiled whole: through numpy, its copies and products were a tenth of the tick.
+using SmallVector = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxN, 1>;
+using PointRows = Eigen::Matrix<double, 3, Eigen::Dynamic, Eigen::RowMajor, 3, kMaxN>;
+
+struct HandImpl {
+  int n;
+  double dt, weight, max_force;
+  bool has_previous = false;
+  Small mass;  // M_r of the last update
+  SmallVector bias, qdot;  // G^T (b + g) and qdot_act of the last update
+  PointRows jstar;  // the hand's J* of the last update
+  Eigen::Vector3d force = Eigen::Vector3d::Zero();
+};
+
+struct HandObject {
+  PyObject_HEAD
+  HandImpl* impl;
+};
+
+PyTypeObject ReductionType = {PyVarObject_HEAD_INIT(nullptr, 0)};
+PyTypeObject HandType = {PyVarObject_HEAD_INIT(nullptr, 0)};
+
+int hand_init(HandObject* self, PyObject* args, PyObject* kwargs) {
+  static const char* names[] = {"n", "dt", "weight", "max_force", nullptr};
+  int n;
+  double dt, weight, max_force;
+  if (!PyArg_ParseTupleAndKeywords(args, kwargs, "iddd", const_cast<char**>(names), &n, &dt, &weight, &max_force)) {
+    return -1;
   }
-  Buffer mass, bias, jac, phi, qdot, before, tau, out;
-  if (!bias.get(b_obj, "bias", -1, 1, false)) return nullptr;
-  const Py_ssize_t n = bias.rows();
   if (n < 1 || n > kMaxN) {
-    PyErr_Format(PyExc_ValueError, "bias: %zd entries, must be in [1, %d]", n, kMaxN);
+    PyErr_Format(PyExc_ValueError, "n %d: must be in [1, %d]", n, kMaxN);
+    return -1;
+  }
+  const char* bad = !(dt > 0.0 && std::isfinite(dt))                     ? "dt"
+                    : !(weight > 0.0 && weight <= 1.0)                     ? "weight"
+                    : !(max_force > 0.0 && std::isfinite(max_force))       ? "max_force"
+                                                                           : nullptr;
+  if (bad != nullptr) {
+    PyErr_Format(PyExc_ValueError, "dt %s, weight %s, max_force %s: %s is out of range (dt > 0 s, weight in (0, 1], "
+                 "max_force > 0 N, all finite)", control_core::number(dt).c_str(), control_core::number(weight).c_str(),
+                 control_core::number(max_force).c_str(), bad);
+    return -1;
+  }
+  if (self->impl != nullptr) {
+    PyErr_SetString(PyExc_RuntimeError, "HandResidual is initialised once");
+    return -1;
+  }
+  auto h = std::make_unique<HandImpl>();
+  h->n = n;
+  h->dt = dt;
+  h->weight = weight;
+  h->max_force = max_force;
+  h->mass = Small::Zero(n, n);
+  h->bias = h->qdot = SmallVector::Zero(n);
+  h->jstar = PointRows::Zero(3, n);
+  self->impl = h.release();
+  return 0;
+}
+
+PyObject* hand_update(HandObject* self, PyObject* args) {
+  PyObject *r_obj, *j_obj, *q_obj, *t_obj, *o_obj;
+  if (!PyArg_ParseTuple(args, "O!OOOO", &ReductionType, &r_obj, &j_obj, &q_obj, &t_obj, &o_obj)) return nullptr;
+  HandImpl* h = control_core::impl_of(self);
+  Impl* w = h == nullptr ? nullptr : control_core::impl_of(reinterpret_cast<ReductionObject*>(r_obj));
+  if (w == nullptr) return nullptr;
+  const int n = h->n;
+  if (w->n != n) {
+    PyErr_Format(PyExc_ValueError, "reduction: %d actuated coordinates, this observer has %d", w->n, n);
     return nullptr;
   }
-  if (!mass.get(m_obj, "mass", n, n, false) || !jac.get(j_obj, "jacobian", 3, n, false) ||
-      !phi.get(p_obj, "phi", n, n, false) || !qdot.get(q_obj, "qdot", n, 1, false) ||
-      !before.get(qb_obj, "qdot_before", n, 1, false) || !tau.get(t_obj, "tau", n, 1, false) ||
-      !out.get(o_obj, "out", 3, 1, true)) {
-    return nullptr;
-  }
-  if (!(dt > 0.0)) {
-    PyErr_Format(PyExc_ValueError, "dt %s: must be > 0 s", control_core::number(dt).c_str());
+  Buffer jac, qdot, tau, out;
+  if (!jac.get(j_obj, "jacobian", 3, w->nv, false) || !qdot.get(q_obj, "qdot", n, 1, false) ||
+      !tau.get(t_obj, "tau", n, 1, false) || !out.get(o_obj, "out", 3, 1, true)) {
     return nullptr;
   }
   using Vec = Eigen::Map<const Eigen::VectorXd>;
-  Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxN, 1> residual(n);
-  residual.noalias() = RowMap(mass.data(), n, n) * ((Vec(qdot.data(), n) - Vec(before.data(), n)) / dt);
-  residual += Vec(bias.data(), n) - Vec(tau.data(), n);
-  const RowMap j(jac.data(), 3, n);
-  Eigen::Matrix<double, 3, Eigen::Dynamic, Eigen::RowMajor, 3, kMaxN> j_phi(3, n);
-  j_phi.noalias() = j * RowMap(phi.data(), n, n);
-  const Eigen::Matrix3d metric = j_phi * j.transpose();
-  const Eigen::LLT<Eigen::Matrix3d> llt(metric);
-  const Eigen::Vector3d force = llt.solve(j_phi * residual);
-  if (llt.info() != Eigen::Success || !force.allFinite()) Py_RETURN_FALSE;
-  Eigen::Map<Eigen::Vector3d>(out.data()) = force;
-  Py_RETURN_TRUE;
+  if (h->has_previous) {
+    SmallVector residual(n);
+    residual.noalias() = h->mass * ((Vec(qdot.data(), n) - h->qdot) / h->dt);
+    residual += h->bias - Vec(tau.data(), n);
+    PointRows j_phi(3, n);
+    j_phi.noalias() = h->jstar * w->view(w->phi, n, n);
+    const Eigen::Matrix3d metric = j_phi * h->jstar.transpose();
+    const Eigen::LLT<Eigen::Matrix3d> llt(metric);
+    const Eigen::Vector3d raw = llt.solve(j_phi * residual);
+    if (llt.info() == Eigen::Success && raw.allFinite()) {
+      for (int i = 0; i < 3; ++i) {
+        const double f = h->force[i] + h->weight * (raw[i] - h->force[i]);
+        h->force[i] = std::min(std::max(f, -h->max_force), h->max_force);
+      }
+    }
+  }
+  h->jstar.noalias() = RowMap(jac.data(), 3, w->nv) * w->unbar;
+  h->mass = w->view(w->reduced_mass, n, n);
+  h->bias = w->view(w->reduced_bias, n, 1);
+  h->qdot = Vec(qdot.data(), n);
+  h->has_previous = true;
+  Eigen::Map<Eigen::Vector3d>(out.data()) = h->force;
+  Py_RETURN_NONE;
 }
+
+PyObject* hand_reset(HandObject* self, PyObject*) {
+  HandImpl* h = control_core::impl_of(self);
+  if (h == nullptr) return nullptr;
+  h->force.setZero();
+  h->has_previous = false;
+  Py_RETURN_NONE;
+}
+
+PyMethodDef hand_methods[] = {
+    {"update", reinterpret_cast<PyCFunction>(hand_update), METH_VARARGS,
+     "update(reduction, jacobian (3, nv), qdot (n,), tau (n,), out (3,)): the estimate after the period that "
+     "ended now (qdot the actuated velocities now, tau what the drives applied over it), into out"},
+    {"reset", reinterpret_cast<PyCFunction>(hand_reset), METH_NOARGS, "forget the estimate and the last period"},
+    {nullptr, nullptr, 0, nullptr}};
 
 PyMethodDef reduction_methods[] = {
     {"update", reinterpret_cast<PyCFunction>(reduction_update), METH_VARARGS,
@@ -221,15 +305,8 @@ PyMethodDef reduction_methods[] = {
      "normal_forces(normal_rows (3, nv), normal_act (3, n), torques (n, k), out (3, k)): wheel loads, N"},
     {nullptr, nullptr, 0, nullptr}};
 
-PyTypeObject ReductionType = {PyVarObject_HEAD_INIT(nullptr, 0)};
-
-PyMethodDef module_methods[] = {
-    {"residual_force", residual_force, METH_VARARGS,
-     "residual_force(mass, bias, jacobian (3, n), phi, qdot, qdot_before, dt, tau, out (3,)) -> bool"},
-    {nullptr, nullptr, 0, nullptr}};
-
 PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_constraints",
-                          "The constrained actuated dynamics of one tick, compiled.", -1, module_methods};
+                          "The constrained actuated dynamics of one tick, compiled.", -1, nullptr};
 
 }  // namespace
 
@@ -244,5 +321,15 @@ PyMODINIT_FUNC PyInit__constraints() {
   ReductionType.tp_methods = reduction_methods;
   ReductionType.tp_getset = control_core::block_getset<ReductionObject>;
   ReductionType.tp_as_buffer = &control_core::block_buffer<ReductionObject>;
-  return control_core::module_with_type(&module_def, &ReductionType, "Reduction");
+  HandType.tp_name = "control_core._constraints.HandResidual";
+  HandType.tp_basicsize = sizeof(HandObject);
+  HandType.tp_flags = Py_TPFLAGS_DEFAULT;
+  HandType.tp_doc = "HandResidual(n, dt, weight, max_force): the operator's force at the hand (control_core.hand_force)";
+  HandType.tp_new = PyType_GenericNew;
+  HandType.tp_init = reinterpret_cast<initproc>(hand_init);
+  HandType.tp_dealloc = reinterpret_cast<destructor>(control_core::dealloc<HandObject>);
+  HandType.tp_methods = hand_methods;
+  PyObject* m = control_core::module_with_type(&module_def, &ReductionType, "Reduction");
+  if (m != nullptr && control_core::add_type(m, &HandType, "HandResidual") < 0) Py_CLEAR(m);
+  return m;
 }

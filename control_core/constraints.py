@@ -140,6 +140,12 @@ class ConstrainedDynamics:
         """The ground normal (3,): the base z-axis."""
         return self.dyn.base_rotation()[:, 2]
 
+    @property
+    def reduction(self) -> _constraints.Reduction:
+        """The compiled reduction holding this tick's terms, for compiled code that reads them
+        (control_core.hand_force); Python reads them through this object's attributes."""
+        return self._reduction
+
     def velocity_from_actuated(self, qdot_act: np.ndarray) -> np.ndarray:
         """qdot (nv,) consistent with the constraints from the actuated velocities (12,) (eq. 15)."""
         return self.unbar_c.dot(qdot_act)  # ndarray.dot: half of @'s dispatch at this size, every tick

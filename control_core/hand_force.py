@@ -26,46 +26,41 @@ import math
 
 import numpy as np
 
-from control_core._constraints import residual_force
+from control_core._constraints import HandResidual
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
 from control_core.low_pass import low_pass_weight
 
 
 class HandForceObserver:
-    """F (3,) N, world axes, at the model's hand point; call update() once a tick after the constraints."""
+    """F (3,) N, world axes, at the model's hand point; call update() once a tick after the constraints.
+
+    The arithmetic, and the last period's terms it keeps, are compiled (control_core/_constraints.cpp's
+    HandResidual): through numpy, the copies of M_r and the hand's J* alone cost more than the estimate."""
 
     def __init__(self, constraints: ConstrainedDynamics, dt: float, cutoff_hz: float = 5.0, max_force: float = 150.0):
         if not (math.isfinite(max_force) and max_force > 0.0):
             raise ConfigError("hand force max_force", max_force, "a force > 0 N")
         self.cons = constraints
-        self.dt = dt
         self.max_force = max_force
-        self._weight = low_pass_weight(cutoff_hz, dt, "hand force cutoff_hz")
+        self._kernel = HandResidual(
+            constraints.n_act, dt, low_pass_weight(cutoff_hz, dt, "hand force cutoff_hz"), max_force
+        )
         self.force = np.zeros(3)
-        self._raw = np.zeros(3)  # the unfiltered estimate of the last period
-        self._previous: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def reset(self) -> None:
         """Forget the estimate and the last period (after the law was off, or the wheels were braked)."""
+        self._kernel.reset()
         self.force = np.zeros(3)
-        self._previous = None
 
     def update(self, qdot_act: np.ndarray, tau_applied: np.ndarray) -> np.ndarray:
-        """The estimate after the period that ended now: qdot_act (12,) rad/s, tau_applied (12,) N m over it."""
-        cons = self.cons
-        if self._previous is not None:
-            mass, bias, hand, qdot_before = self._previous
-            raw = self._raw
-            # False for a singular hand metric or anything not finite: the last estimate is kept.
-            if residual_force(mass, bias, hand, cons.phi, qdot_act, qdot_before, self.dt, tau_applied, raw):
-                # In floats: three entries cost less than four numpy calls.
-                w, top, last = self._weight, self.max_force, self.force.tolist()
-                self.force = np.array(
-                    [min(max(f + w * (r - f), -top), top) for f, r in zip(last, raw.tolist(), strict=True)]
-                )
-        dyn = cons.dyn
-        hand = dyn.frame_jacobian(dyn.cm.hand_frame)[:3].dot(cons.unbar_c)  # ndarray.dot: half of @'s dispatch
-        # Copies: the reduction's outputs are views that the next tick overwrites.
-        self._previous = (cons.reduced_mass.copy(), cons.reduced_bias.copy(), hand, qdot_act.copy())
-        return self.force
+        """The estimate after the period that ended now: qdot_act (12,) rad/s, tau_applied (12,) N m over it.
+
+        A singular hand metric, or anything not finite, keeps the last estimate."""
+        dyn = self.cons.dyn
+        force = np.empty(3)  # a new array each tick: the tick's report keeps it
+        self._kernel.update(
+            self.cons.reduction, dyn.frame_jacobian(dyn.cm.hand_frame)[:3], qdot_act, tau_applied, force
+        )
+        self.force = force
+        return force

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_core._constraints import Reduction, residual_force
+from control_core._constraints import HandResidual, Reduction
 from control_core.kernel_views import kernel_views as views
 
 NV, N = 5, 3
@@ -43,22 +43,60 @@ def test_a_mass_that_is_not_positive_definite_gives_nan():
 
 
 def test_the_residual_read_as_a_point_force():
-    """F = (J phi J^T)^-1 J phi r with r = M (qdot - qdot_before) / dt + b - tau; False (out kept) when singular."""
+    """F = (J* phi J*^T)^-1 J* phi r, r = M_r (qdot - qdot_before) / dt + G^T b - tau, with the last update's
+    M_r, G^T b and J* = J G and this one's phi; low-passed, clipped; kept when singular; forgotten on reset."""
     rng = np.random.default_rng(1)
-    a = rng.normal(size=(6, 6))
-    mass, phi = a @ a.T + np.eye(6), np.linalg.inv(a @ a.T + np.eye(6))
-    bias, jac, qdot, before, tau = (rng.normal(size=shape) for shape in (6, (3, 6), 6, 6, 6))
-    out = np.zeros(3)
-    assert residual_force(mass, bias, jac, phi, qdot, before, 1e-3, tau, out)
-    residual = mass @ (qdot - before) / 1e-3 + bias - tau
-    assert np.allclose(out, np.linalg.solve(jac @ phi @ jac.T, jac @ phi @ residual), rtol=1e-10)
+    a = rng.normal(size=(NV, NV))
+    mass, bias, unbar = a @ a.T + NV * np.eye(NV), rng.normal(size=NV), rng.normal(size=(NV, N))
+    jac, before, qdot, tau = rng.normal(size=(3, NV)), rng.normal(size=N), rng.normal(size=N), rng.normal(size=N)
+    r, out, dt = Reduction(NV, N), np.empty(3), 1e-3
+    kernel = views(r)
+    r.update(mass, bias, unbar, np.ones(N))
+    reduced, reduced_bias = kernel["reduced_mass"].copy(), kernel["reduced_bias"].copy()
+    h = HandResidual(N, dt, 1.0, 1e9)  # weight 1: the estimate is the reading
+    h.update(r, jac, before, np.zeros(N), out)
+    assert not out.any(), "no period has ended yet"
+    r.update(mass + np.eye(NV), bias, unbar, np.ones(N))  # the next tick: another phi
+    h.update(r, jac, qdot, tau, out)
+    residual = reduced @ (qdot - before) / dt + reduced_bias - tau
+    jstar, phi = jac @ unbar, kernel["phi"]
+    expected = np.linalg.solve(jstar @ phi @ jstar.T, jstar @ phi @ residual)
+    assert np.allclose(out, expected, rtol=1e-10)
+    # Low-passed with weight w and clipped at max_force per axis.
+    w, top = 0.25, 0.5 * np.abs(expected).max()
+    h = HandResidual(N, dt, w, top)
+    for qd in (before, qdot):
+        r.update(mass, bias, unbar, np.ones(N))
+        h.update(r, jac, qd, tau if qd is qdot else np.zeros(N), out)
+    reading = np.linalg.solve(jstar @ kernel["phi"] @ jstar.T, jstar @ kernel["phi"] @ residual)
+    assert np.allclose(out, np.clip(w * reading, -top, top), rtol=1e-10)
+    # A singular hand metric (a zero Jacobian in the last update) keeps the last estimate.
+    h.update(r, np.zeros((3, NV)), qdot, tau, out)
     kept = out.copy()
-    assert not residual_force(mass, bias, np.zeros((3, 6)), phi, qdot, before, 1e-3, tau, out)
+    h.update(r, jac, qdot, tau, out)  # read with the zero J*
     assert np.array_equal(out, kept)
-    with pytest.raises(ValueError, match="dt 0: must be > 0 s"):
-        residual_force(mass, bias, jac, phi, qdot, before, 0.0, tau, out)
-    with pytest.raises(TypeError, match="qdot_before"):
-        residual_force(mass, bias, jac, phi, qdot, before[:5], 1e-3, tau, out)
+    h.reset()
+    h.update(r, jac, qdot, tau, out)
+    assert not out.any(), "reset forgets the estimate and the last period"
+
+
+def test_the_hand_residual_refuses_bad_arguments_by_name():
+    with pytest.raises(ValueError, match=r"dt 0, weight 0\.5, max_force 100: dt is out of range"):
+        HandResidual(N, 0.0, 0.5, 100.0)
+    with pytest.raises(ValueError, match="weight is out of range"):
+        HandResidual(N, 1e-3, 1.5, 100.0)
+    with pytest.raises(ValueError, match="max_force is out of range"):
+        HandResidual(N, 1e-3, 0.5, float("nan"))
+    h, out = HandResidual(N, 1e-3, 0.5, 100.0), np.zeros(3)
+    with pytest.raises(ValueError, match="reduction: 2 actuated coordinates, this observer has 3"):
+        h.update(Reduction(NV, 2), np.zeros((3, NV)), np.zeros(N), np.zeros(N), out)
+    with pytest.raises(TypeError, match="Reduction"):
+        h.update(object(), np.zeros((3, NV)), np.zeros(N), np.zeros(N), out)
+    r = Reduction(NV, N)
+    with pytest.raises(TypeError, match="qdot"):
+        h.update(r, np.zeros((3, NV)), np.zeros(N + 1), np.zeros(N), out)
+    with pytest.raises(TypeError, match="jacobian"):
+        h.update(r, np.zeros((3, NV + 1)), np.zeros(N), np.zeros(N), out)
 
 
 def test_bad_arguments_are_refused_by_name():

@@ -40,17 +40,15 @@ def test_observer_recovers_a_constant_pull_from_a_model_exact_motion(controller_
     assert np.array_equal(observer.force, np.zeros(3))
 
 
-def test_a_singular_hand_metric_keeps_the_last_estimate(controller_model):
-    """A hand metric that cannot be factorised (a zero hand Jacobian here) leaves the estimate as it was."""
+def test_the_estimate_is_a_new_array_each_tick(controller_model):
+    """Each tick's report keeps the estimate it was given: a later update must not change it."""
     s = Stack(controller_model)
     observer = HandForceObserver(s.cons, DT)
     s.update(controller_model.neutral(), np.zeros(controller_model.model.nv))
-    observer.update(np.zeros(12), np.zeros(12))
-    observer.force = np.array([5.0, 0.0, 0.0])
-    mass, bias, hand, qdot = observer._previous
-    observer._previous = (mass, bias, np.zeros_like(hand), qdot)
-    observer.update(np.zeros(12), np.zeros(12))
-    assert np.array_equal(observer.force, [5.0, 0.0, 0.0])
+    first = observer.update(np.zeros(12), np.zeros(12))
+    kept = first.copy()
+    second = observer.update(np.zeros(12), np.full(12, 5.0))  # torque the still robot does not explain
+    assert second is not first and np.array_equal(first, kept) and not np.array_equal(second, kept)
 
 
 def test_observer_rejects_bad_settings(controller_model):
