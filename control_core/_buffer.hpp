@@ -10,6 +10,8 @@
 #include <map>
 #include <string>
 #include <string_view>
+#include <type_traits>
+#include <utility>
 #include <vector>
 
 namespace control_core {
@@ -165,6 +167,33 @@ PyGetSetDef block_getset[] = {
     {"layout", reinterpret_cast<getter>(block_layout<Object>), nullptr,
      "{name: (offset, rows, cols)}: where each output lies in the block of doubles", nullptr},
     {nullptr, nullptr, nullptr, nullptr, nullptr}};
+
+template <typename T, typename = void>
+struct has_impl : std::false_type {};
+template <typename T>
+struct has_impl<T, std::void_t<decltype(std::declval<T>().impl)>> : std::true_type {};
+
+// The slots every kernel type sets. An Object with an `impl` pointer has it deleted with the object; one
+// whose members are inline keeps the default deallocation.
+template <typename Object>
+void define_type(PyTypeObject* type, const char* name, const char* doc, int (*init)(Object*, PyObject*, PyObject*),
+                 PyMethodDef* methods) {
+  type->tp_name = name;
+  type->tp_basicsize = sizeof(Object);
+  type->tp_flags = Py_TPFLAGS_DEFAULT;
+  type->tp_doc = doc;
+  type->tp_new = PyType_GenericNew;
+  type->tp_init = reinterpret_cast<initproc>(init);
+  type->tp_methods = methods;
+  if constexpr (has_impl<Object>::value) type->tp_dealloc = reinterpret_cast<destructor>(dealloc<Object>);
+}
+
+// A type that exports its Block (block_getset's layout, block_buffer's read-only buffer).
+template <typename Object>
+void export_block(PyTypeObject* type) {
+  type->tp_getset = block_getset<Object>;
+  type->tp_as_buffer = &block_buffer<Object>;
+}
 
 // `type` (readied first) into module `m` under `name`: 0, or -1 with the Python error set.
 inline int add_type(PyObject* m, PyTypeObject* type, const char* name) {

@@ -311,24 +311,14 @@ PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_constraints",
 }  // namespace
 
 PyMODINIT_FUNC PyInit__constraints() {
-  ReductionType.tp_name = "control_core._constraints.Reduction";
-  ReductionType.tp_basicsize = sizeof(ReductionObject);
-  ReductionType.tp_flags = Py_TPFLAGS_DEFAULT;
-  ReductionType.tp_doc = "Reduction(nv, n): the constrained actuated dynamics (control_core.constraints)";
-  ReductionType.tp_new = PyType_GenericNew;
-  ReductionType.tp_init = reinterpret_cast<initproc>(reduction_init);
-  ReductionType.tp_dealloc = reinterpret_cast<destructor>(control_core::dealloc<ReductionObject>);
-  ReductionType.tp_methods = reduction_methods;
-  ReductionType.tp_getset = control_core::block_getset<ReductionObject>;
-  ReductionType.tp_as_buffer = &control_core::block_buffer<ReductionObject>;
-  HandType.tp_name = "control_core._constraints.HandResidual";
-  HandType.tp_basicsize = sizeof(HandObject);
-  HandType.tp_flags = Py_TPFLAGS_DEFAULT;
-  HandType.tp_doc = "HandResidual(n, dt, weight, max_force): the operator's force at the hand (control_core.hand_force)";
-  HandType.tp_new = PyType_GenericNew;
-  HandType.tp_init = reinterpret_cast<initproc>(hand_init);
-  HandType.tp_dealloc = reinterpret_cast<destructor>(control_core::dealloc<HandObject>);
-  HandType.tp_methods = hand_methods;
+  control_core::define_type(&ReductionType, "control_core._constraints.Reduction",
+                            "Reduction(nv, n): the constrained actuated dynamics (control_core.constraints)",
+                            reduction_init, reduction_methods);
+  control_core::export_block<ReductionObject>(&ReductionType);
+  control_core::define_type(
+      &HandType, "control_core._constraints.HandResidual",
+      "HandResidual(n, dt, weight, max_force): the operator's force at the hand (control_core.hand_force)", hand_init,
+      hand_methods);
   PyObject* m = control_core::module_with_type(&module_def, &ReductionType, "Reduction");
   if (m != nullptr && control_core::add_type(m, &HandType, "HandResidual") < 0) Py_CLEAR(m);
   return m;

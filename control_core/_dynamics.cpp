@@ -438,17 +438,11 @@ PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_dynamics",
 }  // namespace
 
 PyMODINIT_FUNC PyInit__dynamics() {
-  WorkspaceType.tp_name = "control_core._dynamics.Workspace";
-  WorkspaceType.tp_basicsize = sizeof(WorkspaceObject);
-  WorkspaceType.tp_flags = Py_TPFLAGS_DEFAULT;
-  WorkspaceType.tp_doc =
-      "Workspace(joints, frames, gravity, armature): Pinocchio's per-tick terms (control_core.dynamics)";
-  WorkspaceType.tp_new = PyType_GenericNew;
-  WorkspaceType.tp_init = reinterpret_cast<initproc>(workspace_init);
-  WorkspaceType.tp_dealloc = reinterpret_cast<destructor>(control_core::dealloc<WorkspaceObject>);
-  WorkspaceType.tp_methods = workspace_methods;
-  WorkspaceType.tp_getset = control_core::block_getset<WorkspaceObject>;
-  WorkspaceType.tp_as_buffer = &control_core::block_buffer<WorkspaceObject>;
+  control_core::define_type(
+      &WorkspaceType, "control_core._dynamics.Workspace",
+      "Workspace(joints, frames, gravity, armature): Pinocchio's per-tick terms (control_core.dynamics)",
+      workspace_init, workspace_methods);
+  control_core::export_block<WorkspaceObject>(&WorkspaceType);
   PyObject* m = control_core::module_with_type(&module_def, &WorkspaceType, "Workspace");
   if (m == nullptr) return nullptr;
   const std::pair<const char*, int> constants[] = {

@@ -445,12 +445,8 @@ PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_hierarchy", "The controller's
 }  // namespace
 
 PyMODINIT_FUNC PyInit__hierarchy() {
-  HierarchyType.tp_name = "control_core._hierarchy.Hierarchy";
-  HierarchyType.tp_basicsize = sizeof(HierarchyObject);
-  HierarchyType.tp_flags = Py_TPFLAGS_DEFAULT;
-  HierarchyType.tp_doc = "Hierarchy(n_act, rank_rtol): the prioritized level loop (control_core.controller)";
-  HierarchyType.tp_new = PyType_GenericNew;
-  HierarchyType.tp_init = reinterpret_cast<initproc>(hierarchy_init);
-  HierarchyType.tp_methods = hierarchy_methods;
+  control_core::define_type(&HierarchyType, "control_core._hierarchy.Hierarchy",
+                            "Hierarchy(n_act, rank_rtol): the prioritized level loop (control_core.controller)",
+                            hierarchy_init, hierarchy_methods);
   return control_core::module_with_type(&module_def, &HierarchyType, "Hierarchy");
 }
