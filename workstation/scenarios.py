@@ -379,11 +379,11 @@ def _report(run: ScenarioRun, m: dict, path: Path) -> None:
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper right", fontsize=8)
-    # Names on two rows: short phases ("upper body on", 1 s) would print over their neighbours'.
-    for i, p in enumerate(run.phases):
-        axes[0].text(
-            p.start_s, 0.99 - 0.07 * (i % 2), p.name, fontsize=7, va="top", transform=axes[0].get_xaxis_transform()
-        )
+    # The phases' names on a top axis, slanted: inside the plot a 1 s phase's name ("upper body on") printed
+    # over its neighbour's, and the legend hid the last ones.
+    phase_axis = axes[0].secondary_xaxis("top")
+    phase_axis.set_xticks([p.start_s for p in run.phases], [p.name for p in run.phases], fontsize=7)
+    phase_axis.tick_params(axis="x", labelrotation=30)
     fig.suptitle(
         f"{m['scenario']}: COM error max {1e3 * m['com_error_max_m']:.1f} mm, "
         f"travel {m['base_travel_m']:.2f} m, min wheel load {m['min_wheel_normal_force_n']:.0f} N"
