@@ -180,7 +180,7 @@ PyObject* reduction_normal_forces(ReductionObject* self, PyObject* args) {
 // that began it (M_r, G^T (b + g), the hand's J* = J G), as a force at the point through this tick's phi*:
 // F = (J* phi* J*^T)^-1 J* phi* r; low-passes it (weight a tick) and clips it at +-max_force per axis, then
 // keeps this tick's terms for the next. A singular hand metric or anything not finite keeps the last
-// estimate. Compiled whole: through numpy, its copies and products were a tenth of the tick.
+// estimate. Compiled whole: through numpy, its copies, product and filter cost about 6 % of the control step.
 using SmallVector = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxN, 1>;
 using PointRows = Eigen::Matrix<double, 3, Eigen::Dynamic, Eigen::RowMajor, 3, kMaxN>;
 

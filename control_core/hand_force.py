@@ -36,7 +36,8 @@ class HandForceObserver:
     """F (3,) N, world axes, at the model's hand point; call update() once a tick after the constraints.
 
     The arithmetic, and the last period's terms it keeps, are compiled (control_core/_constraints.cpp's
-    HandResidual): through numpy, the copies of M_r and the hand's J* alone cost more than the estimate."""
+    HandResidual): through numpy, its copies of M_r, its product for J* and its filter cost about 6 % of
+    the control step (benchmarks/control_step.py's feedback, interleaved A/B)."""
 
     def __init__(self, constraints: ConstrainedDynamics, dt: float, cutoff_hz: float = 5.0, max_force: float = 150.0):
         if not (math.isfinite(max_force) and max_force > 0.0):
