@@ -136,6 +136,13 @@ def test_bad_scenario_arguments():
         run_scenario("slope-guide", speed=3.0)
 
 
+def test_an_output_folder_that_cannot_be_written_is_refused_before_the_run(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(ScenarioError, match=r"--out .*file/run: cannot write there"):
+        run_scenario("slope-guide", out=blocker / "run")  # a folder under a file: refused at once, nothing run
+
+
 def test_parked_on_the_ramp_the_base_does_not_creep():
     terrain = models.terrain("slope8")
     run = stand("slope8", (terrain.ramp_start_x + terrain.ramp_end_x) / 2, seconds=5.0)

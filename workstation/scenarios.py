@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import tempfile
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -400,6 +401,16 @@ def _labelled(link: LinkOptions, label: str) -> LinkOptions:
     return replace(link, record=link.record.with_name(f"{link.record.stem}-{label}{link.record.suffix}"))
 
 
+def _check_writable(out: Path) -> None:
+    """Create the output folder out, or a ScenarioError naming it and why it cannot be written."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise ScenarioError(f"--out {out}: cannot write there ({exc.strerror or exc})") from exc
+
+
 def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, link: LinkOptions = BRIDGE) -> list[dict]:
     """Run a scenario through the CAN bridge (or, link.direct, without it); returns its metrics (two sets
     for `stand`) and writes outputs under out."""
@@ -407,6 +418,8 @@ def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, link: 
         raise ScenarioError(f"scenario {name!r}: expected one of {', '.join(SCENARIOS)}")
     if not (0.05 <= speed <= 1.0):
         raise ScenarioError(f"--speed {speed}: expected 0.05 <= speed <= 1.0 m/s")
+    if out is not None:
+        _check_writable(out)  # before the run, not after it (a slope run takes a minute)
     if name == "stand":
         terrain = models.terrain("slope8")
         mid = (terrain.ramp_start_x + terrain.ramp_end_x) / 2
