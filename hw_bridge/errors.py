@@ -43,3 +43,11 @@ class ProtocolError(BridgeError, ValueError):
     def __init__(self, what: str, value: object, valid: str) -> None:
         self.what, self.value, self.valid = what, value, valid
         super().__init__(f"{what} = {value!r}: expected {valid}")
+
+
+class RecordingError(BridgeError):
+    """A bus recording that cannot be written. path: the file asked for; reason: why not."""
+
+    def __init__(self, path: object, reason: str) -> None:
+        self.path, self.reason = path, reason
+        super().__init__(f"recording {path}: cannot write it ({reason})")

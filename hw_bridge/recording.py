@@ -14,6 +14,7 @@ from pathlib import Path
 
 import can
 
+from hw_bridge.errors import RecordingError
 from hw_bridge.topology import Topology
 
 
@@ -28,13 +29,18 @@ class BusRecorder:
         self._logger: can.Listener | None = None
 
     def start(self) -> BusRecorder:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        # The file first: a path that cannot be written (or a suffix python-can has no writer for) is
+        # refused before any bus is opened.
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._logger = can.Logger(self.path)
+        except (OSError, ValueError) as exc:
+            raise RecordingError(self.path, str(exc)) from exc
         for spec in self.topology.buses:
             kwargs = {"fd": True} if spec.fd else {}
             self._buses.append(can.Bus(interface=spec.interface, channel=spec.channel, **kwargs))
         # One file fed by a thread per bus: the Notifier serialises its listeners' calls. It gets a
         # forwarder, whose stop() is Listener's no-op, so that the Logger outlives the readers (stop).
-        self._logger = can.Logger(self.path)
         self._notifier = can.Notifier(self._buses, [_Forward(self._logger)], timeout=0.1)
         return self
 

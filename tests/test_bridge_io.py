@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -11,6 +12,7 @@ import pytest
 
 from control_core.backend import DriveCommand
 from hw_bridge.can_bus import socketcan_unavailable
+from hw_bridge.errors import RecordingError
 from hw_bridge.master import CanMaster, Group
 from hw_bridge.pdo import SYNC_COB_ID, tpdo_cob_id
 from hw_bridge.recording import BusRecorder
@@ -50,6 +52,14 @@ def test_the_recording_is_a_candump_log_that_python_can_replays(tmp_path):
         while inp.recv(timeout=0) is not None:
             received += 1
     assert received == len(frames)
+
+
+def test_a_recording_that_cannot_be_written_is_refused_before_any_bus_opens(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for path, reason in ((blocker / "bus.log", "File exists"), (tmp_path / "bus.xyz", "unknown log format")):
+        with pytest.raises(RecordingError, match=f"recording {re.escape(str(path))}: cannot write it .*{reason}"):
+            BusRecorder(private_topology(), path).start()  # no_leaks: no bus or thread left behind
 
 
 def simulate(*args: str) -> subprocess.CompletedProcess:
