@@ -136,6 +136,15 @@ auto impl_of(Object* self) -> decltype(self->impl) {
   return self->impl;
 }
 
+// Whether __init__ may run: false, with a RuntimeError naming the type, when it already has (an impl is
+// built once: views of its block may be alive).
+template <typename Object>
+bool first_init(Object* self) {
+  if (self->impl == nullptr) return true;
+  PyErr_Format(PyExc_RuntimeError, "%s is initialised once", Py_TYPE(self)->tp_name);
+  return false;
+}
+
 template <typename Object>
 void dealloc(Object* self) {
   delete self->impl;

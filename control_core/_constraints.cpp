@@ -62,10 +62,7 @@ int reduction_init(ReductionObject* self, PyObject* args, PyObject* kwargs) {
     PyErr_Format(PyExc_ValueError, "nv %d, n %d: need 1 <= n <= nv and n <= %d", nv, n, kMaxN);
     return -1;
   }
-  if (self->impl != nullptr) {
-    PyErr_SetString(PyExc_RuntimeError, "Reduction is initialised once");
-    return -1;
-  }
+  if (!control_core::first_init(self)) return -1;
   auto w = std::make_unique<Impl>();
   w->nv = nv;
   w->n = n;
@@ -223,10 +220,7 @@ int hand_init(HandObject* self, PyObject* args, PyObject* kwargs) {
                  control_core::number(max_force).c_str(), bad);
     return -1;
   }
-  if (self->impl != nullptr) {
-    PyErr_SetString(PyExc_RuntimeError, "HandResidual is initialised once");
-    return -1;
-  }
+  if (!control_core::first_init(self)) return -1;
   auto h = std::make_unique<HandImpl>();
   h->n = n;
   h->dt = dt;

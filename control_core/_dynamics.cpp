@@ -347,10 +347,7 @@ int workspace_init(WorkspaceObject* self, PyObject* args, PyObject* kwargs) {
       !gravity.get(g_obj, "gravity", 3, 1, false) || !armature.get(a_obj, "armature", -1, 1, false)) {
     return -1;
   }
-  if (self->impl != nullptr) {
-    PyErr_SetString(PyExc_RuntimeError, "Workspace is initialised once");
-    return -1;
-  }
+  if (!control_core::first_init(self)) return -1;
   auto w = std::make_unique<Impl>();
   try {
     if (!build_model(*w, joints, frames, gravity.data(), armature)) return -1;

@@ -43,7 +43,6 @@ class HandForceObserver:
         if not (math.isfinite(max_force) and max_force > 0.0):
             raise ConfigError("hand force max_force", max_force, "a force > 0 N")
         self.cons = constraints
-        self.max_force = max_force
         self._kernel = HandResidual(
             constraints.n_act, dt, low_pass_weight(cutoff_hz, dt, "hand force cutoff_hz"), max_force
         )
