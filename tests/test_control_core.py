@@ -9,7 +9,7 @@ import pytest
 
 from control_core.core import FAULT_HOLD_S, GOAL_HAND_GAINS, GOAL_JUMP_SPEED, GOAL_SPEED, LEAD_COM_GAINS, ControlCore
 from control_core.errors import ConfigError
-from control_core.intent import HandMode, IntentBox
+from control_core.intent import FIELD, FIELDS, HandMode, Intent, IntentBox
 from control_core.linalg import all_finite
 from control_core.tasks import MAX_KP, MAX_KV, Gains
 from hw_bridge.direct import DirectBackend
@@ -100,18 +100,20 @@ def test_gain_and_goal_changes_take_effect_without_a_torque_jump(standing):
 
 
 def test_the_largest_accepted_gains_run_scaled_in_every_mode(standing):
-    """An operator's gains at the top of the accepted range keep the loop ticking, led by the hand (COM
-    scaled up by LEAD_COM_GAINS, capped at the tasks' limits) and in goal mode."""
+    """An operator's gains at the top of their declared ranges (FIELDS) keep the loop ticking, led by the hand
+    (COM scaled by LEAD_COM_GAINS, capped at the tasks' limits) and in goal mode."""
     _, backend, box, core, _ = standing
-    box.update(com_gains=Gains(MAX_KP, MAX_KV), hand_gains=Gains(MAX_KP, MAX_KV))
+    box.set_values({spec.key: spec.high for spec in FIELDS})
     for _ in range(1500):  # the glide snaps onto its targets within about a second
         step(core, backend)
-    assert core.com.gains == Gains(MAX_KP, LEAD_COM_GAINS[1] * MAX_KV)
+    com, hand = FIELD["com.kp"].high, FIELD["com.kv"].high
+    assert core.com.gains == Gains(min(LEAD_COM_GAINS[0] * com, MAX_KP), min(LEAD_COM_GAINS[1] * hand, MAX_KV))
     box.update(hand_mode=HandMode.GOAL)
     for _ in range(1500):
         step(core, backend)
-    assert core.com.gains == Gains(MAX_KP, MAX_KV)
-    assert core.world_hand.gains == Gains(GOAL_HAND_GAINS[0] * MAX_KP, GOAL_HAND_GAINS[1] * MAX_KV)
+    assert core.com.gains == Gains(com, hand)
+    top = Gains(FIELD["hand.kp"].high, FIELD["hand.kv"].high)
+    assert core.world_hand.gains == Gains(GOAL_HAND_GAINS[0] * top.kp, GOAL_HAND_GAINS[1] * top.kv)
 
 
 def test_mode_switch_is_bumpless(standing):
@@ -127,11 +129,32 @@ def test_bad_intents_are_refused_and_change_nothing():
     before = box.get()
     with pytest.raises(ConfigError, match="hand_goal"):
         box.update(hand_goal=np.array([np.nan, 0.0, 0.0]))
-    with pytest.raises(ConfigError, match="base_damping"):
+    with pytest.raises(ConfigError, match=r"base\.damping"):
         box.update(base_damping=-1.0)
-    with pytest.raises(ConfigError, match="gain kv"):
-        box.update(com_gains=Gains(1.0, 1e9))
+    with pytest.raises(ConfigError, match=r"com\.kv"):
+        box.update(com_gains=Gains(1.0, 150.0))  # a valid Gains, outside the COM task's declared range
+    with pytest.raises(ConfigError, match=r"hand.kp.*nan.*\[0, 2000\] 1/s\^2"):
+        box.set_values({"hand.kp": float("nan")})
+    with pytest.raises(ConfigError, match=r"heading\.kv"):
+        box.set_values({"com.kp": 100.0, "heading.kv": 101.0})  # one refused: none applied
+    with pytest.raises(ConfigError, match="intent field"):
+        box.set_values({"arm.kp": 1.0})
     assert box.get() is before
+
+
+def test_an_intent_is_a_stamped_read_only_copy():
+    box = IntentBox()
+    goal = np.array([0.5, 0.0, 0.9])
+    intent = box.update("browser 3", hand_goal=goal)
+    goal[0] = 9.0
+    assert intent.hand_goal[0] == 0.5, "the intent holds a copy"
+    with pytest.raises(ValueError):
+        intent.hand_goal[0] = 1.0
+    assert (intent.seq, intent.client) == (1, "browser 3")
+    later = box.set_values({"com.kp": 150.0, "com.kv": 20.0})
+    assert later.seq == 2 and later.set_at_s >= intent.set_at_s and later.client == ""
+    assert later.com_gains == Gains(150.0, 20.0) and later.value("com.kp") == 150.0
+    assert [Intent().value(spec.key) for spec in FIELDS] == [spec.default for spec in FIELDS]
 
 
 def test_estop_disables_every_drive_at_once(standing):
