@@ -35,6 +35,7 @@ operator's Intent into drive commands without jumps:
 
 from __future__ import annotations
 
+import enum
 import math
 from typing import NamedTuple
 
@@ -168,6 +169,16 @@ def feedback_is_sane(fb: BusFeedback) -> bool:
     return all_finite(fb.position, fb.velocity, quat, fb.imu_gyro) and 0.81 < quat.dot(quat) < 1.21
 
 
+class Stage(enum.Enum):
+    """Where the enable sequence is: the upper body off (or stopped), its torque ramping in, the arm being
+    shaped to the nominal posture before the hand task starts, or the whole-body law running."""
+
+    DISABLED = "disabled"
+    RAMPING = "ramping"
+    SHAPING = "shaping the arm"
+    ACTIVE = "active"
+
+
 class TickReport(NamedTuple):
     """What one tick did. q (20,), v (19,): estimate; tau (12,) N m: commanded;
     saturated (12,) bool; com_error (2,) m; hand_error (3,) m; posture_error (9,) rad;
@@ -242,6 +253,34 @@ class ControlCore:
     def arm_shaped(self) -> bool:
         """The enable sequence has shaped the arm and the hand task is on."""
         return self._shaping_s is None
+
+    @property
+    def stage(self) -> Stage:
+        """The enable sequence's stage at the last tick."""
+        if self._stopped or not self._intent.upper_body_enabled:
+            return Stage.DISABLED
+        if self._ramp < 1.0:
+            return Stage.RAMPING
+        return Stage.SHAPING if self._shaping_s is not None else Stage.ACTIVE
+
+    def effective_gains(self) -> dict[str, float]:
+        """The gains the tasks run now, by the intent's FIELDS keys: the operator's after the mode's scaling
+        and the glide (led by the hand the COM runs LEAD_COM_GAINS times the operator's; in goal mode the
+        hand GOAL_HAND_GAINS times), the heading's where it is held (the base level in guide mode)."""
+        hand = self._hand_task().gains
+        heading = self.base.heading_gains if self._hand_mode is HandMode.GUIDE else self.heading.gains
+        com, posture = self.com.gains, self.posture.gains
+        return {
+            "com.kp": com.kp,
+            "com.kv": com.kv,
+            "hand.kp": hand.kp,
+            "hand.kv": hand.kv,
+            "posture.kp": posture.kp,
+            "posture.kv": posture.kv,
+            "heading.kp": heading.kp,
+            "heading.kv": heading.kv,
+            "base.damping": self.base.gains.kv,
+        }
 
     @property
     def parked(self) -> bool:

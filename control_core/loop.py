@@ -15,6 +15,7 @@ the drives on their last torque. The exception is kept in `failure` and raised a
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -27,6 +28,17 @@ from control_core.core import ControlCore, TickReport
 from control_core.errors import ConfigError
 
 PHASES = ("read", "estimate", "control", "write")
+
+
+def _request_fifo(priority: int) -> str:
+    """Ask for SCHED_FIFO for the calling thread; what it got, in words."""
+    if not hasattr(os, "sched_setscheduler"):
+        return "normal (this platform has no SCHED_FIFO)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        return f"normal (SCHED_FIFO {priority} refused: {exc.strerror})"
+    return f"real-time (SCHED_FIFO {priority})"
 
 
 @dataclass(frozen=True)
@@ -79,6 +91,7 @@ class ControlLoop:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.failure: BaseException | None = None  # what ended the last run, if a tick raised
+        self.scheduling = "normal (SCHED_OTHER)"  # the loop thread's scheduling, as start() got it
 
     def tick(self) -> TickReport:
         t0 = time.perf_counter()
@@ -131,11 +144,28 @@ class ControlLoop:
         with contextlib.suppress(Exception):
             self.backend.write(DriveCommand.disabled())
 
-    def start(self) -> None:
-        """Run in a background thread until stop()."""
+    def start(self, priority: int | None = None) -> None:
+        """Run in a background thread until stop(). priority: ask for SCHED_FIFO at this priority (1..99)
+        for the loop's thread; `scheduling` then says whether it was granted."""
+        if priority is not None and not 1 <= priority <= 99:
+            raise ConfigError("priority", priority, "a SCHED_FIFO priority in 1..99")
         self._stop.clear()
-        self._thread = threading.Thread(target=self.run, name="control-loop", daemon=True)
+        self._thread = threading.Thread(target=self._run_thread, args=(priority,), name="control-loop", daemon=True)
         self._thread.start()
+
+    def _run_thread(self, priority: int | None) -> None:
+        if priority is not None:
+            self.scheduling = _request_fifo(priority)
+        self.run()
+
+    def recent_control_s(self, n: int) -> np.ndarray:
+        """The estimate + control time (s) of up to the last n ticks (the ring's order; a copy)."""
+        rows = min(self.ticks, n, len(self._durations))
+        if rows == 0:
+            return np.zeros(0)
+        end = self.ticks % len(self._durations)
+        index = np.arange(end - rows, end) % len(self._durations)
+        return self._durations[index, 1] + self._durations[index, 2]
 
     def stop(self) -> None:
         self._stop.set()

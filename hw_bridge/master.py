@@ -306,6 +306,14 @@ class CanMaster(Backend):
             task.stop()
         self._heartbeats.clear()
 
+    def drive_states(self) -> tuple[State, ...]:
+        """Each drive's CiA 402 state, from its last statusword (actuated order)."""
+        return tuple(self._state)
+
+    def faults(self) -> np.ndarray:
+        """(12,) latched fault code per drive: 0 none, LIVENESS_FAULT, or the EMCY code."""
+        return self._faults.copy()
+
     def stats(self) -> MasterStats:
         return MasterStats(
             self.cycles,

@@ -35,7 +35,7 @@ from hw_bridge.imu_node import SimulatedImu
 from hw_bridge.pdo import MASTER_NODE_ID, SYNC_COB_ID, JointScaling, heartbeat_cob_id
 from hw_bridge.recent import RecentValues
 from hw_bridge.sim_world import ImuNoise, SimWorld
-from hw_bridge.topology import Topology
+from hw_bridge.topology import BusSpec, Topology
 
 log = logging.getLogger(__name__)
 STOPPED_SPEED = 0.05  # rad/s: a quick-stopping joint slower than this has stopped
@@ -64,17 +64,26 @@ def world_for(topology: Topology, scene: str, seed: int = 0) -> SimWorld:
     return SimWorld(scene, topology.period_s, ImuNoise(imu.noise_quat, imu.noise_gyro, imu.noise_accel), seed)
 
 
+def _simulated_bus(bus: BusSpec) -> bool:
+    return bus.interface in SIMULATED_INTERFACES or bus.channel.startswith("vcan")
+
+
+def is_simulated(topology: Topology) -> bool:
+    """Whether every bus of the topology is one the stand-in may serve (virtual or vcan, never real drives)."""
+    return all(_simulated_bus(b) for b in topology.buses)
+
+
 class StandIn:
     """The drives and the IMU of `topology`, on their buses, moving the joints of `world`."""
 
     def __init__(self, topology: Topology, world: SimWorld) -> None:
-        for bus in topology.buses:
-            if bus.interface not in SIMULATED_INTERFACES and not bus.channel.startswith("vcan"):
-                # On a real bus the stand-in would answer in place of the amplifiers.
-                raise BridgeError(
-                    f"bus {bus.name} is {bus.interface}:{bus.channel}: the stand-in runs only on virtual "
-                    "or vcan buses, never beside real drives"
-                )
+        if not is_simulated(topology):
+            # On a real bus the stand-in would answer in place of the amplifiers.
+            bus = next(b for b in topology.buses if not _simulated_bus(b))
+            raise BridgeError(
+                f"bus {bus.name} is {bus.interface}:{bus.channel}: the stand-in runs only on virtual "
+                "or vcan buses, never beside real drives"
+            )
         if abs(world.period_s - topology.period_s) > 1e-12:
             raise BridgeError(f"world period {world.period_s} s: expected the topology's {topology.period_s} s")
         self.topology = topology

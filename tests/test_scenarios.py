@@ -43,21 +43,24 @@ HAND_BOUND_M = 0.025
 def _led_onto_the_ramp(mode: HandMode, pause_s: float = 0.0) -> ScenarioRun:
     """Enabled 0.74 m before the ramp's foot (the arm shaped, then 0.5 s), the hand led (guided, or its world goal
     moved) at 0.35 m/s until the front wheels are on the ramp, then held still for pause_s."""
-    with ScenarioRun("slope8", start_x=0.5) as run:
+
+    def script(run: ScenarioRun):
         run.intents.update(upper_body_enabled=True, base_enabled=True, hand_mode=mode)
         run.phase("settle")
-        run.run_until(lambda: run.core.arm_shaped)
-        run.wait(0.5)
+        yield from run.run_until(lambda: run.core.arm_shaped)
+        yield from run.wait(0.5)
         path, operate = operator(run, 0.35, mode)
         path.direction = 1
         run.phase("lead up")
-        run.run_until(lambda: run.world.data.qpos[0] >= run.terrain.ramp_start_x + 0.3, operate)
+        yield from run.run_until(lambda: run.world.data.qpos[0] >= run.terrain.ramp_start_x + 0.3, operate)
         if pause_s > 0:
             path.direction = 0
             run.phase("pause")
-            run.wait(pause_s, operate)
+            yield from run.wait(pause_s, operate)
         run.phase("end")
-    return run
+
+    with ScenarioRun.headless("slope8", start_x=0.5) as run:
+        return run.play(script(run))
 
 
 @pytest.fixture(scope="module")

@@ -12,26 +12,26 @@ from __future__ import annotations
 import json
 import math
 import tempfile
+import threading
 import time
-from collections.abc import Callable
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 import models
-from control_core.core import ControlCore, TickReport
+from control_core.core import TickReport
 from control_core.dynamics import RobotDynamics
-from control_core.intent import HandMode, IntentBox
-from control_core.loop import ControlLoop
+from control_core.intent import FIELDS, HandMode
 from control_core.tasks import ComTask, Gains
-from models.controller_model import build_controller_model
 from models.state_conversion import StateMap
+from workstation.errors import WorkstationError
 from workstation.operator import Grip, GuidePath
-from workstation.robot_link import BRIDGE, LinkOptions, open_link, world_for_link
+from workstation.robot_link import BRIDGE, LinkOptions
+from workstation.session import PERIOD_S, Session
 
-PERIOD_S = 1e-3
+Script = Iterator[None]  # a scripted operator: one step per control tick
 UPPER_ON_S, BASE_ON_S, LEAD_S = 2.0, 3.0, 5.0
 TRAVEL_M = 0.9  # along the slope
 PAUSE_S = 1.5
@@ -42,7 +42,7 @@ TIP_DEG = 25.0  # a base tilted further from the vertical has tipped (the ramp i
 SCENARIOS = ("slope-guide", "slope-goal", "stand")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(WorkstationError, ValueError):
     """A scenario name or setting out of range."""
 
 
@@ -88,20 +88,22 @@ class Recorder:
 
 
 class ScenarioRun:
-    """One scripted run on one scene."""
+    """One scripted run on a Session: the script's operator, a row of records per tick, the phases.
 
-    def __init__(self, scene: str, start_x: float = 0.0, link: LinkOptions = BRIDGE) -> None:
-        self.world = world_for_link(scene, PERIOD_S, link)
-        if start_x:
-            self.world.place_base(start_x)
-        self.terrain = models.terrain(scene)
-        self._exit = ExitStack()
-        self.link = self._exit.enter_context(open_link(self.world, link))
+    Headless (`play`), the run drives the session's loop unpaced, tick by tick. Live (`step`, from
+    the session's after-tick hook in the paced loop), the loop drives the script.
+    """
+
+    def __init__(self, session: Session) -> None:
+        self.session = session
+        self.world = session.world
+        self.terrain = models.terrain(session.scene)
+        self.link = session.link
         self.backend = self.link.backend
-        self.cm = build_controller_model()
-        self.intents = IntentBox()
-        self.core = ControlCore(self.cm, PERIOD_S, self.intents, self.world.data.qpos[0:3].copy())
-        self.loop = ControlLoop(self.backend, self.core, PERIOD_S, paced=False)
+        self.cm = session.cm
+        self.intents = session.intents
+        self.core = session.core
+        self.loop = session.loop
         self.rec = Recorder()
         self.phases: list[Phase] = []
         self._truth = RobotDynamics(self.cm)
@@ -111,10 +113,16 @@ class ScenarioRun:
         self.grip_point = np.full(3, np.nan)
         self._wall_start = time.perf_counter()
         self.start_monotonic = time.monotonic()  # the clock of the bridge's EMCY records
+        self._start_time = float(self.world.data.time)
+
+    @classmethod
+    def headless(cls, scene: str, start_x: float = 0.0, link: LinkOptions = BRIDGE) -> ScenarioRun:
+        """A run on its own unpaced session (closed with the run)."""
+        return cls(Session(scene, link, paced=False, start_x=start_x))
 
     def close(self) -> None:
         """Shut the robot link down (the bridge's buses and threads)."""
-        self._exit.close()
+        self.session.close()
 
     def __enter__(self) -> ScenarioRun:
         return self
@@ -124,7 +132,7 @@ class ScenarioRun:
 
     def realtime_factor(self) -> float:
         """Simulated time per wall-clock time of the whole run (control, physics and recording)."""
-        return float(self.world.data.time) / (time.perf_counter() - self._wall_start)
+        return (float(self.world.data.time) - self._start_time) / (time.perf_counter() - self._wall_start)
 
     def phase(self, name: str) -> None:
         t = self.world.data.time
@@ -142,7 +150,13 @@ class ScenarioRun:
         return self.terrain.arc_length(self.terrain.ramp_start_x, float(self.world.data.qpos[0]))
 
     def tick(self) -> TickReport:
+        """One tick of the loop, recorded (headless)."""
         report = self.loop.tick()
+        self.record(report)
+        return report
+
+    def record(self, report: TickReport) -> None:
+        """One row: the tick's report and the simulation's truth."""
         w = self.world
         self.rec.add(
             time=w.data.time,
@@ -164,29 +178,36 @@ class ScenarioRun:
             biart=w.biarticular_error(),
             enable=report.enable,
         )
-        return report
 
-    def run_until(self, done: Callable[[], bool], each: Callable[[], None] | None = None) -> None:
+    def play(self, script: Script) -> ScenarioRun:
+        """Headless: tick after each step of the script until it ends."""
+        for _ in script:
+            self.tick()
+        return self
+
+    def run_until(self, done: Callable[[], bool], each: Callable[[], None] | None = None) -> Script:
+        """Script steps (one a tick) until done() or MAX_TIME_S; each() before every tick."""
         while not done() and self.world.data.time < MAX_TIME_S:
             if each is not None:
                 each()
-            self.tick()
+            yield
 
-    def wait(self, seconds: float, each: Callable[[], None] | None = None) -> None:
+    def wait(self, seconds: float, each: Callable[[], None] | None = None) -> Script:
+        """Script steps for `seconds` of bus time."""
         end = self.world.data.time + seconds - 1e-9
-        self.run_until(lambda: self.world.data.time >= end, each)
+        yield from self.run_until(lambda: self.world.data.time >= end, each)
 
 
 # -- the scenarios ---------------------------------------------------------------
-def _power_up(run: ScenarioRun) -> None:
+def _power_up(run: ScenarioRun) -> Script:
     run.phase("disabled")
-    run.wait(UPPER_ON_S)
+    yield from run.wait(UPPER_ON_S)
     run.intents.update(upper_body_enabled=True)
     run.phase("upper body on")
-    run.wait(BASE_ON_S - UPPER_ON_S)
+    yield from run.wait(BASE_ON_S - UPPER_ON_S)
     run.intents.update(base_enabled=True)
     run.phase("base on")
-    run.wait(LEAD_S - BASE_ON_S)
+    yield from run.wait(LEAD_S - BASE_ON_S)
 
 
 def operator(run: ScenarioRun, speed: float, mode: HandMode) -> tuple[GuidePath, Callable[[], None]]:
@@ -214,49 +235,61 @@ def operator(run: ScenarioRun, speed: float, mode: HandMode) -> tuple[GuidePath,
     return path, operate
 
 
-def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> None:
+def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> Script:
     """Lead the hand up the ramp until the base travelled TRAVEL_M along it, pause, lead back."""
     path, operate = operator(run, speed, mode)
     path.direction = 1
     run.phase("lead up")
-    run.run_until(lambda: run.base_travel() >= TRAVEL_M, operate)
+    yield from run.run_until(lambda: run.base_travel() >= TRAVEL_M, operate)
     path.direction = 0
     run.phase("pause")
-    run.wait(PAUSE_S, operate)
+    yield from run.wait(PAUSE_S, operate)
     path.direction = -1
     run.phase("lead down")
-    run.run_until(lambda: path.x <= path.start[0], operate)
+    yield from run.run_until(lambda: path.x <= path.start[0], operate)
     path.direction = 0
     run.phase("settle")
-    run.wait(SETTLE_S, operate)
+    yield from run.wait(SETTLE_S, operate)
+    run.phase("end")
+
+
+def slope_guide_script(run: ScenarioRun, speed: float) -> Script:
+    """The paper's slope experiment, led by the hand."""
+    yield from _power_up(run)
+    yield from _lead(run, speed, HandMode.GUIDE)
+
+
+def slope_goal_script(run: ScenarioRun, speed: float) -> Script:
+    """The slope experiment with the hand's goal dragged in the world."""
+    run.intents.update(hand_mode=HandMode.GOAL)
+    yield from _power_up(run)
+    yield from _lead(run, speed, HandMode.GOAL)
+
+
+def stand_script(run: ScenarioRun, seconds: float = 20.0) -> Script:
+    """Enable both groups and stand."""
+    run.intents.update(upper_body_enabled=True, base_enabled=True)
+    run.phase("settle")  # enabling on the ramp leans the torso forward: the base shifts ~2 cm
+    yield from run.wait(STAND_SETTLE_S)
+    run.phase("stand")
+    yield from run.wait(seconds)
     run.phase("end")
 
 
 def slope_guide(speed: float, link: LinkOptions = BRIDGE, start_x: float = 0.0) -> ScenarioRun:
     """start_x: m, the base's start along world x (benchmarks/scenario_spread.py shifts it a little)."""
-    with ScenarioRun("slope8", start_x, link) as run:
-        _power_up(run)
-        _lead(run, speed, HandMode.GUIDE)
-    return run
+    with ScenarioRun.headless("slope8", start_x, link) as run:
+        return run.play(slope_guide_script(run, speed))
 
 
 def slope_goal(speed: float, link: LinkOptions = BRIDGE, start_x: float = 0.0) -> ScenarioRun:
-    with ScenarioRun("slope8", start_x, link) as run:
-        run.intents.update(hand_mode=HandMode.GOAL)
-        _power_up(run)
-        _lead(run, speed, HandMode.GOAL)
-    return run
+    with ScenarioRun.headless("slope8", start_x, link) as run:
+        return run.play(slope_goal_script(run, speed))
 
 
 def stand(scene: str, start_x: float, seconds: float = 20.0, link: LinkOptions = BRIDGE) -> ScenarioRun:
-    with ScenarioRun(scene, start_x, link) as run:
-        run.intents.update(upper_body_enabled=True, base_enabled=True)
-        run.phase("settle")  # enabling on the ramp leans the torso forward: the base shifts ~2 cm
-        run.wait(STAND_SETTLE_S)
-        run.phase("stand")
-        run.wait(seconds)
-        run.phase("end")
-    return run
+    with ScenarioRun.headless(scene, start_x, link) as run:
+        return run.play(stand_script(run, seconds))
 
 
 # -- metrics and outputs ------------------------------------------------------------
@@ -438,3 +471,118 @@ def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, link: 
             write_outputs(run, m, folder)
         results.append(m)
     return results
+
+
+class LiveScenario:
+    """A scenario run live on a paced Session (the web UI's `Run`): the loop steps the script after each
+    tick; the operator's grip or STOP ends it; at its end the metrics and files are written (in their own
+    thread: report.png takes a second) under `out`/<scenario>-<time>.
+
+    Only `guide` and `goal` slope runs and `stand` on the current scene are offered live; the headless
+    `stand` scenario's two runs (flat and ramp) are one scene each here.
+    """
+
+    def __init__(self, session: Session, out: Path) -> None:
+        self.session = session
+        self.out = Path(out)
+        self._run: ScenarioRun | None = None
+        self._script: Script | None = None
+        self._name = ""
+        self._state = "no scenario run yet"
+        self.output_dir = ""
+        self._lock = threading.Lock()
+
+    def run_scenario(self, name: str, speed: float = 0.35) -> None:
+        """Start `name` from the scene's start (slope runs: slope8), the robot reset there."""
+        if name not in SCENARIOS:
+            raise ScenarioError(f"scenario {name!r}: expected one of {', '.join(SCENARIOS)}")
+        if not (0.05 <= speed <= 1.0):
+            raise ScenarioError(f"speed {speed}: expected 0.05 <= speed <= 1.0 m/s")
+        session = self.session
+        if session.world is None:
+            raise ScenarioError("Run: scenarios need the simulated robot (Switch to direct or sim)")
+        self.stop_scenario("replaced")
+        session.remove_after_tick(self._step)
+        scene = session.scene if name == "stand" else "slope8"
+        session.reset_fault()
+        session.set_values({spec.key: spec.default for spec in FIELDS})
+        session.intents.update(hand_mode=HandMode.GUIDE, hand_goal=None, upper_body_enabled=False, base_enabled=False)
+        if scene != session.scene:
+            session.set_scene(scene)
+        else:
+            session.reset_robot()
+        with self._lock:
+            run = ScenarioRun(session)
+            scripts = {
+                "slope-guide": lambda: slope_guide_script(run, speed),
+                "slope-goal": lambda: slope_goal_script(run, speed),
+                "stand": lambda: stand_script(run),
+            }
+            self._run, self._script, self._name = run, scripts[name](), name
+            self._state = f"{name}: running"
+            self.output_dir = ""
+        session.add_after_tick(self._step)
+
+    def stop_scenario(self, why: str = "stopped") -> None:
+        """End the running scenario where it is (its metrics are still written)."""
+        with self._lock:
+            if self._script is None:
+                return
+            self._script = None
+        self._finish(why)
+
+    def scenario_state(self) -> dict:
+        """{"text": what the scenario is doing or what it measured, "output_dir": its files ("" until done)}."""
+        run = self._run
+        text = self._state
+        if self._script is not None and run is not None and run.phases:
+            text = f"{self._name}: {run.phases[-1].name}, t = {run.world.data.time:.1f} s"
+        return {"text": text, "output_dir": self.output_dir}
+
+    def _step(self, report: TickReport) -> None:
+        """After each tick, in the loop's thread: record it and let the script act for the next one."""
+        script, run = self._script, self._run
+        if script is None or run is None:
+            return
+        intent = self.session.intents.get()
+        grip = self.session.grip
+        if intent.estop or (grip is not None and grip.point is not None):
+            self._script = None  # STOP, or the operator's hand takes over from the script
+            self._finish("taken over by the operator" if not intent.estop else "ended by STOP")
+            return
+        run.record(report)
+        try:
+            next(script)
+        except StopIteration:
+            self._script = None
+            self._finish("done")
+
+    def _finish(self, why: str) -> None:
+        run = self._run
+        self.session.remove_after_tick(self._step)
+        if run is None:
+            return
+        run.world.apply_hand_force(np.zeros(3))  # the script's grip lets go
+        if not run.rec.arrays():
+            self._state = f"{self._name}: {why} before its first tick"
+            return
+        self._state = f"{self._name}: {why}; writing metrics..."
+        threading.Thread(target=self._write, args=(run, why), name="scenario-outputs", daemon=True).start()
+
+    def _write(self, run: ScenarioRun, why: str) -> None:
+        folder = self.out / f"{self._name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        try:
+            if run.phases and run.phases[-1].name != "end":
+                run.phase("end")
+            m = metrics(run, self._name)
+            m["ended"] = why
+            write_outputs(run, m, folder)
+        except (OSError, ValueError) as exc:
+            self._state = f"{self._name}: {why}; metrics not written ({exc})"
+            return
+        self.output_dir = str(folder)
+        self._state = (
+            f"{self._name}: {why}. COM error max {1e3 * m['com_error_max_m']:.1f} mm, "
+            f"least wheel load {m['min_wheel_normal_force_n']:.0f} N, travel {m['base_travel_m']:.2f} m, "
+            f"tipped: {m['tipped']}; files in {folder}"
+        )
