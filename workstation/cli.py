@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 
 import models
+from control_core.errors import ControlError
 from hw_bridge.errors import BridgeError
 from models.drive_check import drive_over
 from models.summary import format_summary, model_summary
+from workstation.errors import WorkstationError
 
 
 def _model(_: argparse.Namespace) -> int:
@@ -81,9 +83,37 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve(args: argparse.Namespace) -> int:
+    from workstation.serve import ServeOptions, serve
+
+    options = ServeOptions(
+        host=args.host,
+        port=args.port,
+        token=args.token,
+        scene=args.scene,
+        link=args.link,
+        out=args.out,
+        realtime=not args.no_realtime,
+    )
+    return serve(options)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="workstation", description="Dreamer teleoperation workstation")
     sub = parser.add_subparsers(dest="command", required=True)
+    serve = sub.add_parser("serve", help="the operator's web UI on the simulated (or real) robot, until Ctrl-C")
+    serve.add_argument("--host", default="127.0.0.1", help="listen address (default 127.0.0.1; others need --token)")
+    serve.add_argument("--port", type=int, default=8080, help="port (default 8080; a busy one becomes the next free)")
+    serve.add_argument("--token", help="a secret a browser must give to take control (required off loopback)")
+    serve.add_argument("--scene", choices=models.SCENE_NAMES, default="slope8", help="simulated scene (default slope8)")
+    serve.add_argument(
+        "--link",
+        default="direct",
+        help="direct (default), sim, vcan, real or a topology TOML file; switchable in the UI",
+    )
+    serve.add_argument("--out", type=Path, default=Path("out"), help="where recordings and scenario outputs go")
+    serve.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO for the control loop")
+    serve.set_defaults(run=_serve)
     sub.add_parser("model", help="print the model: masses, joints and limits, sizes, scenes").set_defaults(run=_model)
     drive = sub.add_parser(
         "drive", help="drive the simulated base over a scene, upper body held by joint PD (a model check)"
@@ -122,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--speed {args.speed}: expected 0 < speed <= 1 m/s")
     try:
         return args.run(args)
-    except (models.ModelError, BridgeError, ValueError) as exc:
+    except (models.ModelError, BridgeError, ControlError, WorkstationError, ValueError) as exc:
         print(f"workstation: {exc}", file=sys.stderr)
         return 2
 
