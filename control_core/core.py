@@ -255,6 +255,11 @@ class ControlCore:
         return self._shaping_s is None
 
     @property
+    def intent(self) -> Intent:
+        """The Intent the last tick ran (one snapshot per tick)."""
+        return self._intent
+
+    @property
     def stage(self) -> Stage:
         """The enable sequence's stage at the last tick."""
         if self._stopped or not self._intent.upper_body_enabled:

@@ -9,11 +9,16 @@ Requests are (verb, kwargs) pairs; only the verbs in VERBS are served, each a Se
 refused request (bad value, no link, a failed link) is answered with its message; nothing a
 request carries reaches the loop's thread unvalidated, and none can end the loop. The pipe
 closing (the UI process gone) or SIGTERM closes the session: drives disabled, link closed.
+
+STOP has a path of its own (RobotProcess.stop_now): a counter in shared memory that the UI process
+increments and the loop reads after every tick. No pipe, lock or command thread stands between a
+click and the drives: a verb being served (a link switch takes seconds) cannot delay it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import inspect
 import logging
 import multiprocessing
@@ -54,6 +59,7 @@ VERBS = frozenset(
         "stop_scenario",
         "scenario_state",
         "info",
+        "timing",
     }
 )
 USER_ERRORS = (WorkstationError, ControlError, BridgeError, ModelError, ValueError)
@@ -80,8 +86,9 @@ class Reply:
     error: str = ""
 
 
-def robot_main(conn: Connection, status_name: str, nq: int, options: RobotOptions) -> None:
-    """The robot process's body: serve requests until the pipe closes, "shutdown" or SIGTERM."""
+def robot_main(conn: Connection, status_name: str, nq: int, options: RobotOptions, stops: ctypes.c_uint64) -> None:
+    """The robot process's body: serve requests until the pipe closes, "shutdown" or SIGTERM; STOP whenever
+    the shared stop counter moves."""
     logging.basicConfig(level=logging.INFO, format="robot: %(message)s")
     # Ctrl-C reaches the whole process group: the UI process decides when this one stops.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -92,6 +99,7 @@ def robot_main(conn: Connection, status_name: str, nq: int, options: RobotOption
     try:
         priority = REALTIME_PRIORITY if options.realtime else None
         session = Session(options.scene, options.link, status=box, priority=priority, out=options.out)
+        session.add_after_tick(_stop_on_count(session, stops))
         session.start()
         conn.send(Reply(True, session.info()))
         log.info("control loop on %s: %s", session.info().path, session.loop.scheduling)
@@ -103,6 +111,21 @@ def robot_main(conn: Connection, status_name: str, nq: int, options: RobotOption
         if session is not None:
             session.close()
         box.close()
+
+
+def _stop_on_count(session: Session, stops: ctypes.c_uint64):
+    """An after-tick hook that runs session.stop_all() when the stop counter has moved since it last looked
+    (the next tick disables every drive)."""
+    seen = stops.value
+
+    def hook(_report) -> None:
+        nonlocal seen
+        count = stops.value  # one ctypes read a tick
+        if count != seen:
+            seen = count
+            session.stop_all(client="STOP")
+
+    return hook
 
 
 class _Verbs:
@@ -150,10 +173,15 @@ class RobotProcess:
         context = multiprocessing.get_context("spawn")
         self.status = StatusBox(nq, create=True)
         self._conn, child = context.Pipe()
+        self._stops = context.RawValue(ctypes.c_uint64, 0)
         self._process = context.Process(
-            target=robot_main, args=(child, self.status.name, nq, options), name="dreamer-robot", daemon=True
+            target=robot_main,
+            args=(child, self.status.name, nq, options, self._stops),
+            name="dreamer-robot",
+            daemon=True,
         )
         self._lock = threading.Lock()
+        self._stop_lock = threading.Lock()  # the counter's increment is not atomic between this process's threads
         self._process.start()
         child.close()
         first = self._receive(timeout_s=60.0)  # the child imports pinocchio and MuJoCo and opens the link
@@ -173,6 +201,11 @@ class RobotProcess:
         if not reply.ok:
             raise WorkstationError(reply.error)
         return reply.value
+
+    def stop_now(self) -> None:
+        """STOP: every drive disabled at the loop's next tick, whatever verb is being served."""
+        with self._stop_lock:
+            self._stops.value += 1
 
     def _receive(self, timeout_s: float) -> Reply:
         try:

@@ -6,7 +6,8 @@ set_scene, reset_robot) are the same on every link: the bridge-less `direct` pat
 to the MuJoCo stand-in (`sim`, `vcan`) and the real buses (`real`, or a topology file), so callers
 never branch on the link.
 
-The loop publishes a status snapshot into a StatusBox every PUBLISH_EVERY ticks (about 60 Hz):
+The loop publishes a status snapshot into a StatusBox every PUBLISH_EVERY ticks (about 60 Hz) and at the tick
+an operator's change (a new intent) takes effect:
 the UI reads it from another process and never blocks the loop. Verbs that change the structure
 (the link, the scene) stop the loop first, disable every drive by closing the link, and leave the
 robot disabled on no link if the new one fails to open.
@@ -121,6 +122,7 @@ class Session:
         self._own_status = status is None
         self._status = status
         self._publish_count = 0
+        self._published_seq = -1  # the intent's sequence number in the last snapshot
         self._window: collections.deque = collections.deque(maxlen=64)  # (wall, bus time, ticks, missed)
         self._control_stats = (0.0, 0.0)
         self._after_tick_hooks: tuple = ()  # replaced whole (copy on write): the loop iterates one tuple
@@ -281,6 +283,26 @@ class Session:
             self._open(options)
             self.start()
 
+    def timing(self, reset: bool = False) -> dict:
+        """The loop since the last reset (or since the link opened): ticks, missed deadlines and their
+        percentage, and the control phase's (estimate + control) median and p99 in seconds; reset: start a
+        new window after reading this one."""
+        loop = self.loop
+        if loop is None:
+            raise WorkstationError("timing: no link, no loop")
+        ticks, missed = loop.ticks - self._mark[0], loop.missed - self._mark[1]
+        control = loop.recent_control_s(ticks)
+        result = {
+            "ticks": ticks,
+            "missed": missed,
+            "missed_pct": 100.0 * missed / max(ticks + missed, 1),
+            "control_median_s": float(np.median(control)) if len(control) else float("nan"),
+            "control_p99_s": float(np.percentile(control, 99)) if len(control) else float("nan"),
+        }
+        if reset:
+            self._mark = (loop.ticks, loop.missed)
+        return result
+
     def info(self) -> SessionInfo:
         """The link, scene and loop, in words."""
         loop = self.loop
@@ -322,6 +344,7 @@ class Session:
         self.core = ControlCore(self.cm, PERIOD_S, self.intents, start)
         self.loop = ControlLoop(link.backend, self.core, PERIOD_S, paced=self.paced, on_tick=self._after_tick)
         self._window.clear()
+        self._mark = (0, 0)  # ticks, missed at the start of timing()'s window
         log.info("link %s open: %s", link_name(options), link.path)
 
     def _start_position(self) -> np.ndarray:
@@ -339,6 +362,16 @@ class Session:
             self.grip.apply()
         self._stack.close()  # the master's stop() disables every drive with its last cycles
         self.link = None
+        self._publish_closed()
+
+    def _publish_closed(self) -> None:
+        """The last snapshot, marked: no link, no drive enabled or commanded."""
+        box = self._status
+        if box is None:
+            return
+        for name in ("link_open", "tau", "enable", "saturated", "drive_state", "realtime_factor", "loop_rate"):
+            box.view(name)[:] = 0.0
+        box.publish()
 
     def _stop_loop(self) -> None:
         if self.loop is not None:
@@ -374,7 +407,10 @@ class Session:
         for hook in self._after_tick_hooks:
             hook(report)
         self._publish_count += 1
-        if self._publish_count % PUBLISH_EVERY == 0 and self._status is not None:
+        # Also at the tick an operator's change takes effect (a STOP shows at once, not up to 16 ms later).
+        seq = self.core.intent.seq
+        if (self._publish_count % PUBLISH_EVERY == 0 or seq != self._published_seq) and self._status is not None:
+            self._published_seq = seq
             self._publish(report)
 
     def _publish(self, report: TickReport) -> None:
@@ -385,6 +421,7 @@ class Session:
         self._window.append((now, report.time_s, loop.ticks, loop.missed))
         wall0, bus0, ticks0, missed0 = self._window[0]
         span = now - wall0
+        put("link_open")[0] = 1.0
         put("ticks")[0], put("missed")[0], put("sim_time")[0] = loop.ticks, loop.missed, report.time_s
         if span > 0:
             put("realtime_factor")[0] = (report.time_s - bus0) / span
@@ -396,7 +433,7 @@ class Session:
             if len(recent):
                 self._control_stats = (float(np.median(recent)), float(np.percentile(recent, 99)))
         put("control_median")[0], put("control_p99")[0] = self._control_stats
-        intent = core.intents.get()
+        intent = core.intent
         put("stage")[0] = STAGES.index(core.stage)
         put("hand_mode")[0] = intent.hand_mode is HandMode.GOAL
         put("posture_mode")[0] = intent.posture_mode is PostureMode.NAIVE

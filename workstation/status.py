@@ -40,6 +40,7 @@ def status_fields(nq_true: int) -> tuple[StatusField, ...]:
     """The snapshot's fields; nq_true: the simulation's qpos size (0 on a real bus)."""
     n = N_DRIVES
     return (
+        StatusField("link_open", 1, "1 while a link is open and the loop runs; 0: no link, every drive disabled"),
         StatusField("ticks", 1, "control ticks run since the link opened"),
         StatusField("missed", 1, "deadlines missed since the link opened"),
         StatusField("sim_time", 1, "bus clock, s"),
