@@ -32,3 +32,11 @@ def test_console_script_entry_point_runs():
     )
     assert done.returncode == 0, done.stderr
     assert "Dreamer model" in done.stdout
+
+
+def test_serve_off_loopback_needs_a_token():
+    done = subprocess.run(
+        [sys.executable, "-m", "workstation.cli", "serve", "--host", "0.0.0.0"], capture_output=True, text=True
+    )
+    assert done.returncode == 2
+    assert "--host 0.0.0.0: serving beyond this machine needs --token" in done.stderr

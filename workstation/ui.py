@@ -61,6 +61,7 @@ SCENARIOS = ("slope-guide", "slope-goal", "stand")
 GROUP_SLICES = {"wheels": slice(0, 3), "torso": slice(3, 5), "arm": slice(5, 12)}
 HANDLE_SCALE = 0.22
 KEEPALIVE_S = 0.05  # a held drag's point is re-sent this often
+SYNC_HOLD_S = 1.0  # a control the operator just changed is not overwritten from the status for this long
 CAMERA_LOOK_AT = np.array([0.35, 0.0, 0.55])  # from the base origin, m
 CAMERA_OFFSET = np.array([0.8, -1.9, 1.0])  # the camera from the base origin: beside, a little ahead, above
 
@@ -382,6 +383,7 @@ class ClientPanel:
         self.drag = DragWatch(ui.liveness)
         self._last_base: np.ndarray | None = None
         self._downloads: tuple[str, list] = ("", [])  # the output folder offered, and its buttons
+        self._touched: dict[int, float] = {}  # id(handle) -> when the operator last changed it (monotonic)
         self._wire()
         self.set_controlling(False)
 
@@ -432,10 +434,18 @@ class ClientPanel:
         self.reset_robot.on_click(lambda e: act("reset_robot"))
         self.run.on_click(lambda e: ui.run_scenario(self, self.scenario.value))
 
-    @staticmethod
-    def _from_user(event: viser.GuiEvent) -> bool:
+    def _from_user(self, event: viser.GuiEvent) -> bool:
         # Assigning a value from Python fires on_update with client_id None: only a browser's change acts.
-        return event.client_id is not None
+        if event.client_id is None:
+            return False
+        self._touched[id(event.target)] = time.monotonic()
+        return True
+
+    def _sync(self, handle, value) -> None:
+        """Show the robot's value in a control, unless the operator changed it within SYNC_HOLD_S (the status
+        may not show the change yet, and the change's callback reads the control's value)."""
+        if handle.value != value and time.monotonic() - self._touched.get(id(handle), -math.inf) > SYNC_HOLD_S:
+            handle.value = value
 
     def _act(self, verb: str, **kwargs) -> bool:
         return self.ui.act(self, verb, **kwargs) is not REFUSED
@@ -587,7 +597,7 @@ class ClientPanel:
     def update_text(self, s: Snapshot, info: dict) -> None:
         """Status line, who controls, effective gains, drive table, enable flags."""
         faults = [f"{n} {_fault_text(c)}" for n, c in zip(ACTUATED_JOINTS, s.drive_fault, strict=True) if c]
-        stage = STAGES[int(s.stage)].value
+        stage = STAGES[int(s.stage)].value if s.link_open else "no link: every drive disabled"
         error = info.get("error", "")
         line = (
             f"**t** {s.sim_time:7.2f} s &nbsp; **RT** {s.realtime_factor:.2f} &nbsp; **loop** {s.loop_rate:.0f} Hz"
@@ -609,13 +619,9 @@ class ClientPanel:
             label = State(int(state)).name.replace("_", " ").lower() if state >= 1 else "-"
             drive_rows.append(f"| {name} | {label} | {_fault_text(fault)} |")
         self.drives.content = "\n".join(drive_rows)
-        if self.upper.value != bool(s.upper_body_enabled):
-            self.upper.value = bool(s.upper_body_enabled)
-        if self.base.value != bool(s.base_enabled):
-            self.base.value = bool(s.base_enabled)
-        mode = "goal" if s.hand_mode else "guide"
-        if self.hand_mode.value != mode:
-            self.hand_mode.value = mode
+        self._sync(self.upper, bool(s.upper_body_enabled))
+        self._sync(self.base, bool(s.base_enabled))
+        self._sync(self.hand_mode, "goal" if s.hand_mode else "guide")
         scenario = info.get("scenario", {"text": "", "output_dir": ""})
         if self.scenario_text.content != scenario["text"]:
             self.scenario_text.content = scenario["text"]
@@ -682,6 +688,9 @@ class OperatorUI:
         self.liveness = Liveness(server)
         _theme(server)
         server.scene.set_up_direction("+z")
+        # No shadow maps: the browser usually renders in software on the robot's own machine (loopback), where
+        # every millisecond of its rendering is taken from the control loop's cores.
+        server.scene.configure_default_lights(cast_shadow=False)
         server.initial_camera.look_at = tuple(CAMERA_LOOK_AT)
         server.initial_camera.position = tuple(CAMERA_OFFSET)
         self.view = RobotView(server, scene)
@@ -764,7 +773,9 @@ class OperatorUI:
         return self._intent[key]
 
     def stop_all(self, panel: ClientPanel) -> None:
-        """STOP from any browser."""
+        """STOP from any browser: the robot process's stop counter first (no lock, no pipe), then the verb,
+        which stamps who stopped and reports a robot process that is gone."""
+        self.robot.stop_now()
         with self._lock:
             for p in list(self.panels.values()):
                 p.dragging = False
