@@ -42,21 +42,44 @@ class SpinWork:
         pass
 
 
+def measure(work_s: float, seconds: float, priority: int | None = None) -> dict:
+    """The paced loop around a spin of work_s per tick for `seconds` (in a thread asking for SCHED_FIFO
+    at priority, as the product's loop does, or in this thread at normal priority): ticks, missed
+    deadlines and their percentage, ticks started late (over 1.5 ms after the one before), the
+    longest gap between ticks (ms) and the scheduling the loop got."""
+    ticks = round(seconds / PERIOD_S)
+    work = SpinWork(work_s)
+    loop = ControlLoop(work, work, PERIOD_S, paced=True, history=ticks)
+    if priority is None:
+        stats = loop.run(ticks)
+    else:
+        loop.start(priority)
+        time.sleep(seconds)
+        loop.stop()
+        stats = loop.stats()
+    gaps = np.diff(work.starts) * 1e3
+    return {
+        "ticks": stats.ticks,
+        "missed": stats.missed,
+        "missed_pct": 100 * stats.miss_ratio,
+        "late": int(np.count_nonzero(gaps > 1.5)),
+        "longest_gap_ms": float(gaps.max()),
+        "scheduling": loop.scheduling,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=30.0, help="wall seconds per workload")
     parser.add_argument("--work-us", type=float, nargs="+", default=[50.0, 300.0, 700.0])
+    parser.add_argument("--priority", type=int, default=None, help="run the loop at SCHED_FIFO this priority")
     args = parser.parse_args()
-    ticks = round(args.seconds / PERIOD_S)
     for work_us in args.work_us:
-        work = SpinWork(work_us * 1e-6)
-        loop = ControlLoop(work, work, PERIOD_S, paced=True, history=ticks)
-        stats = loop.run(ticks)
-        gaps = np.diff(work.starts) * 1e3
+        r = measure(work_us * 1e-6, args.seconds, args.priority)
         print(
-            f"spin {work_us:5.0f} us per tick, {ticks} ticks: missed {stats.missed} deadlines "
-            f"({100 * stats.miss_ratio:.3f} %), ticks late {np.count_nonzero(gaps > 1.5)}, "
-            f"longest gap between ticks {gaps.max():.1f} ms"
+            f"spin {work_us:5.0f} us per tick, {r['ticks']} ticks ({r['scheduling']}): missed {r['missed']} "
+            f"deadlines ({r['missed_pct']:.3f} %), ticks late {r['late']}, "
+            f"longest gap between ticks {r['longest_gap_ms']:.1f} ms"
         )
 
 

@@ -1,4 +1,4 @@
-"""Dreamer's constraints and the constrained actuated dynamics (DESIGN.md section 4, eqs. 2-15).
+"""Dreamer's constraints and the constrained actuated dynamics (docs/design.md section 3: eqs. 2-15).
 
 Rows of J_c (7, nv), J_c qdot = 0:
 - 0: the hip-thorax wire, e_hip^T - e_thorax^T (eq. 8);

@@ -1,4 +1,4 @@
-"""The prioritized, dynamically consistent whole-body compliant controller (DESIGN.md eqs. 17, 48-53).
+"""The prioritized, dynamically consistent whole-body compliant controller (docs/design.md section 3: eqs. 17, 48-53).
 
 For levels k = 1..K in priority order, with J*_k = J_k UNbar_c and the
 torque-space metric phi*:

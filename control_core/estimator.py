@@ -1,4 +1,4 @@
-"""State estimation from bus data only (DESIGN.md section 4).
+"""State estimation from bus data only (docs/design.md section 3).
 
 - base orientation: the IMU quaternion (the IMU is mounted on the chassis,
   aligned with the base frame);

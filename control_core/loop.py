@@ -30,7 +30,7 @@ from control_core.errors import ConfigError
 PHASES = ("read", "estimate", "control", "write")
 
 
-def _request_fifo(priority: int) -> str:
+def request_fifo(priority: int) -> str:
     """Ask for SCHED_FIFO for the calling thread; what it got, in words."""
     if not hasattr(os, "sched_setscheduler"):
         return "normal (this platform has no SCHED_FIFO)"
@@ -155,7 +155,7 @@ class ControlLoop:
 
     def _run_thread(self, priority: int | None) -> None:
         if priority is not None:
-            self.scheduling = _request_fifo(priority)
+            self.scheduling = request_fifo(priority)
         self.run()
 
     def recent_control_s(self, n: int) -> np.ndarray:

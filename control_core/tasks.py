@@ -307,5 +307,5 @@ def _heading_pd(error: float, rate_error: float, gains: Gains) -> float:
     return -gains.kp * math.remainder(error, math.tau) - gains.kv * rate_error
 
 
-# The posture of DESIGN.md, the model's home: zero except the elbow at 90 degrees.
+# The posture of docs/design.md section 3, the model's home: zero except the elbow at 90 degrees.
 NOMINAL_POSTURE = np.array([HOME_JOINTS.get(j, 0.0) for j in PostureTask.JOINTS])

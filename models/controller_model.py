@@ -2,8 +2,8 @@
 
 Pinocchio reads the same generated source as MuJoCo (rollers folded into the
 wheels). It does not import MJCF equalities, so the hip-thorax wire is not in
-this model: the controller adds J_biart itself. Joint names follow DESIGN.md
-section 3; frames `hand` and `imu` come from the MJCF sites.
+this model: the controller adds J_biart itself. Joint names follow docs/design.md
+section 2; frames `hand` and `imu` come from the MJCF sites.
 """
 
 from __future__ import annotations

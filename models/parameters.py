@@ -166,7 +166,7 @@ def _inertia(raw: tuple[float, ...], where: str) -> tuple[tuple[float, ...], boo
     return raw, False
 
 
-# The source names parents by its own link names; ours follow DESIGN.md section 3.
+# The source names parents by its own link names; ours follow docs/design.md section 2.
 _PARENT_NAMES = {"pan_plate": "base", "j3_elbow": "arm_j3"} | {f"j{i}": f"arm_j{i}" for i in range(7)}
 
 

@@ -89,6 +89,7 @@ def test_a_drag_of_the_handle_leads_the_base_and_stop_disables_every_drive(serve
     clicked = op.click("STOP")
     s = server.wait(lambda s: not s.enable.any(), 5, "every drive disabled", poll_s=0.001)
     latency = time.time() - clicked
+    print(f"STOP: every drive disabled {1e3 * latency:.0f} ms after the click")
     assert latency < 0.1, f"STOP took {1e3 * latency:.0f} ms from the click"
     assert s.estop
     time.sleep(2.0)

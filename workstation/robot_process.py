@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from control_core.errors import ControlError
+from control_core.loop import request_fifo
 from hw_bridge.errors import BridgeError
 from models.errors import ModelError
 from workstation.errors import WorkstationError
@@ -90,6 +91,8 @@ def robot_main(conn: Connection, status_name: str, nq: int, options: RobotOption
     """The robot process's body: serve requests until the pipe closes, "shutdown" or SIGTERM; STOP whenever
     the shared stop counter moves."""
     logging.basicConfig(level=logging.INFO, format="robot: %(message)s")
+    for chatty in ("canopen", "can"):  # every SDO and NMT step of a bus start; their warnings still show
+        logging.getLogger(chatty).setLevel(logging.WARNING)
     # Ctrl-C reaches the whole process group: the UI process decides when this one stops.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     stop = threading.Event()
@@ -98,6 +101,14 @@ def robot_main(conn: Connection, status_name: str, nq: int, options: RobotOption
     session = None
     try:
         priority = REALTIME_PRIORITY if options.realtime else None
+        if priority is not None:
+            # Every thread of this process shares the GIL with the loop's: this one serves the verbs, the bus
+            # links run their heartbeat senders. At normal priority a browser on the same cores preempts one
+            # of them while it holds the GIL, and the real-time loop waits out the browser's time slice (a
+            # priority inversion; a drag sends a verb every 16-50 ms). Just below the loop they run their
+            # few hundred microseconds through. Asked for before the Session exists, so every thread it
+            # starts inherits it (Linux threads inherit their creator's policy); the loop asks for its own.
+            log.info("the robot process's other threads: %s", request_fifo(priority - 1))
         session = Session(options.scene, options.link, status=box, priority=priority, out=options.out)
         session.add_after_tick(_stop_on_count(session, stops))
         session.start()
