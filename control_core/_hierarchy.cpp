@@ -12,7 +12,7 @@
 // self-motion law, which needs its level's projector, is here (one implementation, which
 // control_core.posture.self_motion_acceleration calls too).
 //
-//   h = Hierarchy(n_act, rank_rtol)
+//   h = Hierarchy(n_act, rank_rtol, phi_enter)
 //   h.start(jacobians, drifts, unbar (nv, n), v (nv,), phi (n, n), bias_columns (n, 3), xdot_out (rows,))
 //     jacobians: per level J_k (dim_k, nv), drifts: per level Jdot_k v (dim_k,); the levels' rows are
 //     stacked (rows in all), J* = J G, their rates J v written to xdot_out, and the three torque
@@ -20,10 +20,12 @@
 //   ranks = h.solve(levels, a_ref (rows,), cols_out (n, 3), self_motion, projectors)
 //     levels: per level (dim, threshold, yields), in priority order, covering the stacked rows;
 //     a_ref: the levels' references, stacked; self_motion: None, or (level, error (dim,), kp, kv, ke,
-//     dt) for a level whose reference is the self-motion law (Phi_dot from the last tick's Phi),
-//     written into that level's rows of a_ref; projectors: None, or per level a (dim, dim) output for
-//     the projector onto its kept range. cols_out: the law's torque, the hold torque and the hold
-//     without the external force (control_core.controller); ranks: a tuple, one per level.
+//     dt) for a level whose reference is the self-motion law (its Phi: control_core.linalg.psd_pinv's
+//     projector with the last rank kept; Phi_dot from the last ticks' Phi), written into that level's
+//     rows of a_ref; projectors: None, or per level a (dim, dim) output for the projector it used (the
+//     self-motion level's Phi; every other level's onto the directions it inverts exactly). cols_out:
+//     the law's torque, the hold torque and the hold without the external force
+//     (control_core.controller); ranks: a tuple, one per level.
 //
 // One call for the whole loop: through one call per level and step, the calls' parsing cost more
 // than their arithmetic.
@@ -64,6 +66,7 @@ using control_core::RowMapMut;
 struct HierarchyObject {
   PyObject_HEAD
   double rank_rtol;  // eigenvalues below this fraction of the largest are zero (control_core.linalg.RANK_RTOL)
+  double phi_enter;  // a direction enters Phi at phi_enter t s_max (control_core.linalg.PHI_ENTER)
   int rows, row;     // stacked task rows, and the first row of the current level
   bool has_null;     // false above the first level: N*_prec = I
   Stacked<kN> j, j_phi;
@@ -72,15 +75,16 @@ struct HierarchyObject {
   Square phi, null;
   Eigen::Matrix<double, kN, 3, Eigen::RowMajor> cols;
   // The self-motion level's projector of the last tick and its rank (-1: none), for Phi_dot.
-  Mat<kN, kN> prev_proj;
+  Mat<kN, kN> prev_proj, prev_step;  // and its change over the tick before (valid if has_step)
   int prev_rank;
+  bool has_step;
 };
 
 int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
-  static const char* names[] = {"n_act", "rank_rtol", nullptr};
+  static const char* names[] = {"n_act", "rank_rtol", "phi_enter", nullptr};
   int n;
-  double rtol;
-  if (!PyArg_ParseTupleAndKeywords(args, kwargs, "id", const_cast<char**>(names), &n, &rtol)) return -1;
+  double rtol, enter;
+  if (!PyArg_ParseTupleAndKeywords(args, kwargs, "idd", const_cast<char**>(names), &n, &rtol, &enter)) return -1;
   if (n != kN) {
     PyErr_Format(PyExc_ValueError, "n_act %d: must be %d (the kernel is compiled for Dreamer's actuated joints)", n,
                  kN);
@@ -88,6 +92,10 @@ int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
   }
   if (!(rtol >= 0.0 && rtol < 1.0)) {
     PyErr_Format(PyExc_ValueError, "rank_rtol %s: must be in [0, 1)", control_core::number(rtol).c_str());
+    return -1;
+  }
+  if (!(enter >= 1.0 && enter < 1e3)) {
+    PyErr_Format(PyExc_ValueError, "phi_enter %s: must be in [1, 1000)", control_core::number(enter).c_str());
     return -1;
   }
   new (&self->j) decltype(self->j)();  // the Eigen members of a C-allocated object: constructed in place
@@ -99,8 +107,11 @@ int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
   new (&self->null) decltype(self->null)();
   new (&self->cols) decltype(self->cols)();
   new (&self->prev_proj) decltype(self->prev_proj)();
+  new (&self->prev_step) decltype(self->prev_step)();
   self->prev_rank = -1;
+  self->has_step = false;
   self->rank_rtol = rtol;
+  self->phi_enter = enter;
   self->rows = self->row = 0;
   self->has_null = false;
   self->cols.setZero();
@@ -275,7 +286,7 @@ int run_level(HierarchyObject* self, double threshold, double* a_ref, const bool
   const double scale = self->sizes.template segment<Dim>(self->row).sum();
 
   Dd lam, proj;
-  int rank = 0;
+  int rank = 0, exact = 0, entered = 0;  // directions kept; inverted exactly (undamped); at phi_enter t s_max
   // One solver of dynamic size for every level: a fixed-size one per size took minutes to compile.
   const Mat<kN, kN> dynamic_metric = metric;
   Eigen::SelfAdjointEigenSolver<Mat<kN, kN>> eig(dynamic_metric);  // reads the lower triangle
@@ -294,17 +305,34 @@ int run_level(HierarchyObject* self, double threshold, double* a_ref, const bool
       const double x = values(i);
       s_inv(i) = x > cut ? x / std::max(x * x, floor) : 0.0;
       rank += x > cut;
+      exact += x > cut && x * x >= floor;
+      entered += x > cut && x * x >= self->phi_enter * self->phi_enter * floor;
     }
     lam = (vecs * s_inv.asDiagonal()).lazyProduct(vecs.transpose());
-    if (sm != nullptr || proj_out != nullptr) {  // kept directions are the last `rank` (ascending order)
-      proj.noalias() = vecs.rightCols(rank) * vecs.rightCols(rank).transpose();
+    // The projector spans directions inverted exactly (the last ones, ascending order): the damped ones
+    // deliver only (x / t s_max)^2 of what is asked there, so the self-motion law, whose Lyapunov property
+    // needs xddot = Phi v, leaves them out of Phi. Its Phi keeps the last tick's rank while those directions
+    // stay exact and grows only at phi_enter t s_max: an eigenvalue at the threshold does not switch Phi
+    // (and V) tick by tick (psd_pinv's keep).
+    if (sm != nullptr) exact = std::max(entered, std::min(std::max(self->prev_rank, 0), exact));
+    if (sm != nullptr || proj_out != nullptr) {
+      proj.noalias() = vecs.rightCols(exact) * vecs.rightCols(exact).transpose();
     }
   }
-  if (sm != nullptr) {  // Phi_dot by a backward difference; across a rank change Phi jumps, which is no rate
-    Dd proj_dot = Dd::Zero();
-    if (self->prev_rank == rank && self->prev_proj.rows() == Dim) proj_dot.noalias() = (proj - self->prev_proj) / sm->dt;
+  if (sm != nullptr) {
+    // Phi_dot: Phi's change over the tick the law acts on, extrapolated from the last two changes (the last
+    // change alone lags half a tick behind, a lag the X outside Phi multiplies where Phi turns fast); across
+    // a change of Phi's rank Phi jumps: no rate.
+    Dd proj_dot = Dd::Zero(), step = Dd::Zero();
+    const bool same = self->prev_rank == exact && self->prev_proj.rows() == Dim;
+    if (same) {
+      step = proj - self->prev_proj;
+      proj_dot = (self->has_step ? (2.0 * step - self->prev_step).eval() : step) / sm->dt;
+    }
+    self->prev_step = step;
+    self->has_step = same;
     self->prev_proj = proj;
-    self->prev_rank = rank;
+    self->prev_rank = exact;
     self_motion_law(proj, proj_dot, sm->error, self->xdot.data() + self->row, sm->kp, sm->kv, sm->ke, a_ref);
   }
   if (proj_out != nullptr) RowMapMut(proj_out, Dim, Dim) = proj;

@@ -41,7 +41,7 @@ import numpy as np
 from control_core._hierarchy import Hierarchy
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
-from control_core.linalg import RANK_RTOL, all_finite
+from control_core.linalg import PHI_ENTER, RANK_RTOL, all_finite
 from control_core.posture import PostureGains, PostureMode
 from control_core.tasks import PostureTask, Task, TaskState
 
@@ -107,7 +107,7 @@ class WholeBodyController:
         self.least_wheel_load = math.inf
         self.support_scale = 1.0  # the support guard's weight of the last tick
         self._last_tau = np.zeros(len(self.limits))
-        self._hierarchy = Hierarchy(constraints.n_act, RANK_RTOL)
+        self._hierarchy = Hierarchy(constraints.n_act, RANK_RTOL, PHI_ENTER)
 
     def reset(self) -> None:
         """Forget the time history (Phi_dot), the held torque and the support guard's last weight and

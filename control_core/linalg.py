@@ -26,6 +26,10 @@ import numpy as np
 
 # Eigenvalues below this fraction of the largest are treated as zero (rank drop).
 RANK_RTOL = 1e-8
+# The self-motion law's Phi takes a direction in at PHI_ENTER times the damping threshold and keeps it down
+# to the threshold (psd_pinv's keep): the hysteresis that stops an eigenvalue at the threshold from switching
+# Phi's rank, and the law's V with it, tick by tick.
+PHI_ENTER = 2.0
 
 
 def spd_inverse(a: np.ndarray) -> np.ndarray:
@@ -57,15 +61,20 @@ def _identity(n: int) -> np.ndarray:
 
 
 def psd_pinv(
-    a: np.ndarray, threshold: float = 0.0, scale: float = 0.0, with_projector: bool = False
+    a: np.ndarray, threshold: float = 0.0, scale: float = 0.0, with_projector: bool = False, keep: int | None = None
 ) -> tuple[np.ndarray, int] | tuple[np.ndarray, int, np.ndarray]:
-    """Damped pseudo-inverse of a symmetric PSD matrix and its numerical rank.
+    """Damped pseudo-inverse of a symmetric PSD matrix and its numerical rank (and, with_projector, the
+    orthogonal projector onto the directions it inverts exactly: those at or above t s_max).
 
     inv(s) = s / (s^2 + lam^2), lam^2 = (t s_max)^2 - s^2 below t s_max (t = threshold), else 0.
+    a inv(a) is the identity on the projector's range and shrinks the damped directions (by (s / t s_max)^2):
+    a law that needs its acceleration reached, the posture's self-motion law, acts in that range only.
     scale: the size the matrix would have unprojected (e.g. a task's metric before
     the higher levels' null space): a level the higher ones leave no room at all
     has only round-off eigenvalues, which must count as zero however they compare
     with each other.
+    keep: the self-motion law's Phi instead, given the rank of the last tick's (0 for none): the largest
+    directions at or above PHI_ENTER t s_max, and of the last rank as many as are still at or above t s_max.
     """
     decomposition = eigenpy.SelfAdjointEigenSolver(a)  # reads the lower triangle
     values = decomposition.eigenvalues().tolist()  # at most 12 of them: plain floats beat numpy calls here
@@ -74,15 +83,19 @@ def psd_pinv(
     cut = RANK_RTOL * max(s_max, scale)
     # s^2 + lam^2 = max(s^2, (t s_max)^2): one maximum instead of the damping term.
     floor = max((threshold * s_max) ** 2, 1e-300)
-    rank = 0
+    rank = exact = entered = 0
     s_inv = [0.0] * len(values)
     for i, x in enumerate(values):
         if x > cut:
             s_inv[i] = x / max(x * x, floor)
             rank += 1
+            exact += x * x >= floor
+            entered += x * x >= PHI_ENTER * PHI_ENTER * floor
     inverse = (vecs * s_inv) @ vecs.T
-    if with_projector:  # the orthogonal projector onto the kept range, from the same decomposition
-        kept = vecs[:, len(values) - rank :]  # sorted ascending: the kept ones are the last
+    if keep is not None:
+        exact = max(entered, min(keep, exact))
+    if with_projector:  # from the same decomposition; sorted ascending, the directions it spans are the last
+        kept = vecs[:, len(values) - exact :]
         return inverse, rank, kept @ kept.T
     return inverse, rank
 

@@ -13,6 +13,13 @@ and the last term vanishes because E^T = X^T Phi and Phi (I - Phi) = 0. So
 Vdot = -E^T K_E E <= 0 for any time-varying projection. The extracted eq. (41)
 has "- Phi_dot X", which leaves Vdot = 2 E^T Phi_dot X - E^T K_E E: no guarantee.
 
+What the controller runs it on (control_core/_hierarchy.cpp): Phi spans only the directions the posture
+level inverts exactly. Its damped inverse delivers a fraction (s / t s_max)^2 of what is asked in a
+direction below its threshold, so with such a direction in Phi the level reaches something else than
+Phi v and the argument fails; a direction enters Phi at PHI_ENTER times the threshold and leaves below it
+(control_core.linalg), so an eigenvalue at the threshold does not switch Phi tick by tick. Phi_dot is
+Phi's change over the coming tick, extrapolated from the last two.
+
 The naive alternative (eq. 29) commands xddot_p = Phi X and ignores how Phi
 turns; it is kept selectable (PostureMode.NAIVE: the posture task's own PD
 reference, Task.reference) for the comparison the paper makes.

@@ -8,20 +8,45 @@ import pinocchio as pin
 from control_core.constraints import ConstrainedDynamics
 from control_core.controller import WholeBodyController
 from control_core.dynamics import RobotDynamics
+from control_core.linalg import psd_pinv
 from control_core.posture import PostureMode
-from control_core.tasks import NOMINAL_POSTURE, ComTask, Gains, HandGuideTask, PostureTask
+from control_core.tasks import (
+    NOMINAL_POSTURE,
+    BaseTask,
+    ComTask,
+    Gains,
+    HandGuideTask,
+    HandWorldTask,
+    HeadingTask,
+    PostureTask,
+)
 
 
 class Stack:
-    def __init__(self, cm, levels=3, posture_mode=PostureMode.SELF_MOTION):
+    """The controller on its own model. Guide mode: COM > hand (base axes) > posture (the first `levels`);
+    goal mode (the core's order and its default gains as scaled there): COM > hand (world) > heading >
+    posture > base."""
+
+    def __init__(self, cm, levels=3, posture_mode=PostureMode.SELF_MOTION, goal_mode=False):
         self.cm = cm
         self.dyn = RobotDynamics(cm)
         self.cons = ConstrainedDynamics(self.dyn)
-        tasks = [
-            ComTask(np.zeros(2), Gains(100.0, 20.0)),
-            HandGuideTask(np.array([0.45, -0.2, 0.75]), Gains(50.0, 14.0)),
-            PostureTask(NOMINAL_POSTURE, Gains(20.0, 9.0), self.dyn),
-        ][:levels]
+        if goal_mode:
+            base = BaseTask(np.zeros(3), Gains(0.0, 0.5))
+            base.hold_heading(False)
+            tasks = [
+                ComTask(np.zeros(2), Gains(120.0, 22.0)),
+                HandWorldTask(np.zeros(3), Gains(80.0, 20.0)),
+                HeadingTask(np.zeros(1), Gains(180.0, 27.0)),
+                PostureTask(NOMINAL_POSTURE, Gains(30.0, 11.0), self.dyn),
+                base,
+            ]
+        else:
+            tasks = [
+                ComTask(np.zeros(2), Gains(100.0, 20.0)),
+                HandGuideTask(np.array([0.45, -0.2, 0.75]), Gains(50.0, 14.0)),
+                PostureTask(NOMINAL_POSTURE, Gains(20.0, 9.0), self.dyn),
+            ][:levels]
         self.tasks = tasks
         self.ctrl = WholeBodyController(
             self.cons, tasks, np.full(12, 1e9), dt=1e-3, posture_mode=posture_mode, min_normal_force=None
@@ -64,3 +89,25 @@ def task_accelerations(stack, tau):
         st = task.evaluate(stack.dyn)
         out.append(st.jacobian @ qddot + st.drift)
     return qddot, out
+
+
+def posture_projector(stack, keep: int = 0) -> tuple[np.ndarray, int]:
+    """Phi (9, 9) of the self-motion law, rebuilt in numpy from the levels above the posture: the projector
+    onto directions of the posture level's metric that its damped inverse inverts exactly, given the rank
+    of the last tick's Phi (keep: 0 for none; control_core.linalg.psd_pinv); and how many directions the
+    level keeps but damps (those Phi must leave out)."""
+    unbar, phi = stack.cons.unbar_c, stack.cons.phi
+    k = next(i for i, task in enumerate(stack.tasks) if isinstance(task, PostureTask))
+    null = np.eye(12)
+    for task in stack.tasks[:k]:
+        j = task.evaluate(stack.dyn).jacobian @ unbar @ null
+        lam, _ = psd_pinv(j @ phi @ j.T, task.singular_threshold)
+        null = null - phi @ j.T @ lam @ j
+    j_star = stack.tasks[k].evaluate(stack.dyn).jacobian @ unbar
+    jp = j_star @ null
+    scale = float(np.sum(j_star * (j_star @ phi)))
+    metric = jp @ phi @ jp.T
+    threshold = stack.tasks[k].singular_threshold
+    _, rank, proj = psd_pinv(metric, threshold, scale, with_projector=True, keep=keep)
+    values = np.linalg.eigvalsh(metric)
+    return proj, rank - int(np.sum(values >= threshold * values[-1]))

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from control_core.errors import ConfigError
-from control_core.linalg import psd_pinv
 from control_core.tasks import Gains
-from tests.control_fixtures import Stack, random_standing_state, task_accelerations
+from tests.control_fixtures import Stack, posture_projector, random_standing_state, task_accelerations
 
 N_STATES = 10
 
@@ -123,25 +122,21 @@ def test_posture_rank_upright(controller_model):
     assert [lvl.rank for lvl in s.ctrl.compute().levels] == [2, 3, 4]
 
 
-def test_posture_level_gets_what_is_left(controller_model, states):
-    """In the posture's free directions (Phi), the posture reaches Phi a_ref exactly."""
-    s = Stack(controller_model)
-    for q, qdot_act in states[:3]:
+@pytest.mark.parametrize("goal_mode", [False, True], ids=["guide", "goal"])
+def test_posture_level_gets_what_is_left(controller_model, states, goal_mode):
+    """In the posture's free directions (Phi), the posture reaches Phi a_ref exactly. In goal mode the world
+    hand task leaves some posture directions below the level's damping threshold: Phi must leave them out."""
+    s = Stack(controller_model, goal_mode=goal_mode)
+    k = 3 if goal_mode else 2
+    damped = 0
+    for q, qdot_act in states[:6]:
         s.set_state(q, qdot_act)
         out = s.ctrl.compute()
         _, acc = task_accelerations(s, out.tau_unsaturated)
-        # Rebuild Phi from the same metric the controller used.
-        unbar, phi = s.cons.unbar_c, s.cons.phi
-        null = np.eye(12)
-        for task in s.tasks[:2]:
-            j = task.evaluate(s.dyn).jacobian @ unbar @ null
-            lam, _ = psd_pinv(j @ phi @ j.T, task.singular_threshold)
-            null = null - phi @ j.T @ lam @ j
-        j_star = s.tasks[2].evaluate(s.dyn).jacobian @ unbar
-        jp = j_star @ null
-        scale = float(np.sum(j_star * (j_star @ phi)))
-        _, _, proj = psd_pinv(jp @ phi @ jp.T, s.tasks[2].singular_threshold, scale, with_projector=True)
-        assert np.allclose(proj @ acc[2], proj @ out.levels[2].reference, atol=1e-8)
+        proj, n_damped = posture_projector(s)  # from the same metric the controller used
+        damped += n_damped
+        assert np.allclose(proj @ acc[k], proj @ out.levels[k].reference, atol=1e-8)
+    assert damped > 0 or not goal_mode, "no state reached a damped posture direction: the test proves nothing"
 
 
 def test_bad_gains_are_refused_by_name():

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from control_core._hierarchy import Hierarchy
-from control_core.linalg import RANK_RTOL, psd_pinv
+from control_core.linalg import PHI_ENTER, RANK_RTOL, psd_pinv
 from control_core.posture import PostureGains, self_motion_acceleration
 
 N, NV = 12, 19
@@ -33,8 +33,9 @@ class Levels(NamedTuple):
     columns: np.ndarray
 
 
-def numpy_loop(stack, levels):
-    """levels: (dim, threshold, a_ref, yields) per level. Returns cols (N, 3), ranks, projectors, xdot."""
+def numpy_loop(stack, levels, keep=None):
+    """levels: (dim, threshold, a_ref, yields) per level; keep: None, or (level, the rank of its last Phi) for
+    a self-motion level's Phi. Returns cols (N, 3), ranks, projectors, xdot, and the levels' metrics."""
     jac = np.concatenate(stack.jacobians)
     j_star, phi = jac @ stack.unbar, stack.phi
     biases = j_star @ stack.columns - np.concatenate(stack.drifts)[:, None]
@@ -42,14 +43,16 @@ def numpy_loop(stack, levels):
     sizes = (j_phi * j_star).sum(axis=1)
     cols = np.zeros((N, 3))
     null = None
-    ranks, projs = [], []
+    ranks, projs, metrics = [], [], []
     row = 0
     for k, (dim, threshold, a_ref, yields) in enumerate(levels):
         sl = slice(row, row + dim)
         row += dim
         jp = j_star[sl] if null is None else j_star[sl] @ null
         metric = jp @ phi @ jp.T
-        lam, rank, proj = psd_pinv(metric, threshold, sizes[sl].sum(), with_projector=True)
+        last = keep[1] if keep is not None and keep[0] == k else None
+        lam, rank, proj = psd_pinv(metric, threshold, sizes[sl].sum(), with_projector=True, keep=last)
+        metrics.append(metric)
         rhs = biases[sl] - j_phi[sl] @ cols
         mask = np.broadcast_to(np.asarray(yields), (dim,))
         rhs[mask, 0] = rhs[mask, 2]
@@ -61,11 +64,11 @@ def numpy_loop(stack, levels):
             null = np.eye(N) - jbar_j if null is None else null - jbar_j
         ranks.append(rank)
         projs.append(proj)
-    return cols, ranks, projs, jac @ stack.v
+    return cols, ranks, projs, jac @ stack.v, metrics
 
 
 def kernel_loop(stack, levels):
-    h = Hierarchy(N, RANK_RTOL)
+    h = Hierarchy(N, RANK_RTOL, PHI_ENTER)
     xdot = np.empty(sum(len(d) for d in stack.drifts))
     h.start(*stack, xdot)
     a_ref = np.concatenate([a for _, _, a, _ in levels])
@@ -102,7 +105,7 @@ def test_kernel_matches_the_numpy_loop(seed):
         (3, 0.0, rng.normal(size=3), np.array([True, True, False])),
     ]
     cols, ranks, projs, xdot = kernel_loop(stack, levels)
-    ref_cols, ref_ranks, ref_projs, ref_xdot = numpy_loop(stack, levels)
+    ref_cols, ref_ranks, ref_projs, ref_xdot, _ = numpy_loop(stack, levels)
     np.testing.assert_allclose(xdot, ref_xdot, rtol=1e-12, atol=1e-12)
     assert ranks == ref_ranks
     assert ranks[:3] == [2, 3, 0]  # the repeated row left its level no room
@@ -133,11 +136,13 @@ def test_bad_arguments_are_refused_by_name():
     rng = np.random.default_rng(0)
     stack = random_stack(rng, [2, 3])
     xdot = np.empty(5)
-    h = Hierarchy(N, RANK_RTOL)
+    h = Hierarchy(N, RANK_RTOL, PHI_ENTER)
     with pytest.raises(ValueError, match="n_act 13"):
-        Hierarchy(13, RANK_RTOL)
+        Hierarchy(13, RANK_RTOL, PHI_ENTER)
     with pytest.raises(ValueError, match=r"rank_rtol 2: must be in \[0, 1\)"):
-        Hierarchy(N, 2.0)
+        Hierarchy(N, 2.0, PHI_ENTER)
+    with pytest.raises(ValueError, match=r"phi_enter 0.5: must be in \[1, 1000\)"):
+        Hierarchy(N, RANK_RTOL, 0.5)
     cols, a_ref = np.empty((N, 3)), np.zeros(5)
     with pytest.raises(RuntimeError, match="before start"):
         h.solve([(2, 0.0, False), (3, 0.0, False)], a_ref, cols, None, None)
@@ -191,22 +196,24 @@ def test_strided_inputs_are_read_by_value_and_outputs_must_be_contiguous():
         jacobians=[np.asfortranarray(j) for j in stack.jacobians], phi=np.asfortranarray(stack.phi)
     )
     assert np.array_equal(kernel_loop(strided, levels)[0], kernel_loop(stack, levels)[0])
-    h = Hierarchy(N, RANK_RTOL)
+    h = Hierarchy(N, RANK_RTOL, PHI_ENTER)
     h.start(*stack, np.empty(5))
     with pytest.raises(TypeError, match="cols_out: a C-contiguous writable"):
         h.solve([(2, 0.0, False), (3, 0.0, False)], np.zeros(5), np.empty((3, N)).T, None, None)
 
 
 def test_the_self_motion_level_runs_the_law_on_its_projector():
-    """solve's self-motion level: the projector of an ordinary level, Phi_dot by a backward difference
-    from the last tick (zero on the first tick, after forget() and across a rank change), the law of
-    control_core.posture, written into the level's rows of a_ref."""
+    """solve's self-motion level: the projector of an ordinary level, Phi_dot as Phi's change over the
+    coming tick (the last change on the second tick of a rank, extrapolated from the last two after; zero
+    on the first tick, after forget() and across a rank change), the law of control_core.posture, written
+    into the level's rows of a_ref."""
     rng = np.random.default_rng(11)
     first = random_stack(rng, [2, 3, 9])
     second = first._replace(jacobians=[j + 1e-3 * rng.normal(size=j.shape) for j in first.jacobians])
+    third = second._replace(jacobians=[j + 1e-3 * rng.normal(size=j.shape) for j in second.jacobians])
     error = rng.normal(size=9)
     gains, dt = PostureGains(20.0, 9.0, 5.0), 1e-3
-    h = Hierarchy(N, RANK_RTOL)
+    h = Hierarchy(N, RANK_RTOL, PHI_ENTER)
     levels = [(2, 0.0, False), (3, 0.0, False), (9, 1e-4, False)]
 
     def tick(stack):
@@ -226,6 +233,48 @@ def test_the_self_motion_level_runs_the_law_on_its_projector():
     np.testing.assert_allclose(a1, self_motion_acceleration(proj1, np.zeros((9, 9)), error, xdot1, gains), atol=1e-9)
     expected = self_motion_acceleration(proj2, (proj2 - proj1) / dt, error, xdot2, gains)
     np.testing.assert_allclose(a2, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
+    a3, rank3, proj3, xdot3 = tick(third)
+    assert rank3 == 7
+    expected = self_motion_acceleration(proj3, (2 * (proj3 - proj2) - (proj2 - proj1)) / dt, error, xdot3, gains)
+    np.testing.assert_allclose(a3, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
     h.forget()
-    a3, _, _, _ = tick(second)
-    np.testing.assert_allclose(a3, self_motion_acceleration(proj2, np.zeros((9, 9)), error, xdot2, gains), atol=1e-9)
+    forgot, _, _, _ = tick(second)
+    np.testing.assert_allclose(
+        forgot, self_motion_acceleration(proj2, np.zeros((9, 9)), error, xdot2, gains), atol=1e-9
+    )
+
+
+def test_the_self_motion_levels_phi_leaves_the_damped_directions_out_with_hysteresis():
+    """The self-motion level's Phi spans only directions it inverts exactly (a damped one delivers less than
+    the law asks): one enters at PHI_ENTER t s_max and, once in, stays down to t s_max (psd_pinv's keep).
+    One posture direction is moved through the band by the level's threshold, tick by tick."""
+    rng = np.random.default_rng(5)
+    stack = random_stack(rng, [2, 3, 9])
+    error = rng.normal(size=9)
+    gains = PostureGains(20.0, 9.0, 5.0)
+    higher = [(2, 0.0, np.zeros(2), False), (3, 0.0, np.zeros(3), False)]
+    metric = numpy_loop(stack, [*higher, (9, 0.0, np.zeros(9), False)])[4][2]
+    ratios = np.linalg.eigvalsh(metric) / np.linalg.eigvalsh(metric)[-1]
+    r = ratios[-4]  # a middle one of the 7 the levels above leave (12 torques, 5 rows)
+    h = Hierarchy(N, RANK_RTOL, PHI_ENTER)
+    last = 0
+    phi_ranks = []
+    # in the band, fresh: out; above the band: in; back in the band: kept; below the threshold: out
+    for threshold in (r / 1.5, r / 2.5, r / 1.5, r * 1.5):
+        xdot = np.empty(14)
+        h.start(*stack, xdot)
+        a_ref, cols = np.zeros(14), np.empty((N, 3))
+        projs = [np.empty((d, d)) for d in (2, 3, 9)]
+        levels = [(2, 0.0, False), (3, 0.0, False), (9, threshold, False)]
+        h.solve(levels, a_ref, cols, (2, error, gains.kp, gains.kv, gains.ke, 1e-3), projs)
+        ref = numpy_loop(stack, [*higher, (9, threshold, a_ref[5:], False)], keep=(2, last))
+        np.testing.assert_allclose(projs[2], ref[2][2], atol=1e-9)
+        # the first tick and every rank change: no Phi_dot (the same stack: none between the others either)
+        np.testing.assert_allclose(
+            a_ref[5:], self_motion_acceleration(ref[2][2], np.zeros((9, 9)), error, xdot[5:], gains), atol=1e-9
+        )
+        last = round(np.trace(projs[2]))
+        phi_ranks.append(last)
+    in_band_fresh, above, in_band_kept, below = phi_ranks
+    assert above == in_band_kept == in_band_fresh + 1
+    assert below == in_band_fresh
