@@ -21,7 +21,7 @@
 //     levels: per level (dim, threshold, yields), in priority order, covering the stacked rows;
 //     a_ref: the levels' references, stacked; self_motion: None, or (level, error (dim,), kp, kv, ke,
 //     dt) for a level whose reference is the self-motion law (its Phi: control_core.linalg.psd_pinv's
-//     projector with the last rank kept; Phi_dot from the last ticks' Phi), written into that level's
+//     projector with the last rank kept; Phi_dot from the last tick's Phi), written into that level's
 //     rows of a_ref; projectors: None, or per level a (dim, dim) output for the projector it used (the
 //     self-motion level's Phi; every other level's onto the directions it inverts exactly). cols_out:
 //     the law's torque, the hold torque and the hold without the external force
@@ -75,9 +75,8 @@ struct HierarchyObject {
   Square phi, null;
   Eigen::Matrix<double, kN, 3, Eigen::RowMajor> cols;
   // The self-motion level's projector of the last tick and its rank (-1: none), for Phi_dot.
-  Mat<kN, kN> prev_proj, prev_step;  // and its change over the tick before (valid if has_step)
+  Mat<kN, kN> prev_proj;
   int prev_rank;
-  bool has_step;
 };
 
 int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
@@ -107,9 +106,7 @@ int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
   new (&self->null) decltype(self->null)();
   new (&self->cols) decltype(self->cols)();
   new (&self->prev_proj) decltype(self->prev_proj)();
-  new (&self->prev_step) decltype(self->prev_step)();
   self->prev_rank = -1;
-  self->has_step = false;
   self->rank_rtol = rtol;
   self->phi_enter = enter;
   self->rows = self->row = 0;
@@ -319,18 +316,9 @@ int run_level(HierarchyObject* self, double threshold, double* a_ref, const bool
       proj.noalias() = vecs.rightCols(exact) * vecs.rightCols(exact).transpose();
     }
   }
-  if (sm != nullptr) {
-    // Phi_dot: Phi's change over the tick the law acts on, extrapolated from the last two changes (the last
-    // change alone lags half a tick behind, a lag the X outside Phi multiplies where Phi turns fast); across
-    // a change of Phi's rank Phi jumps: no rate.
-    Dd proj_dot = Dd::Zero(), step = Dd::Zero();
-    const bool same = self->prev_rank == exact && self->prev_proj.rows() == Dim;
-    if (same) {
-      step = proj - self->prev_proj;
-      proj_dot = (self->has_step ? (2.0 * step - self->prev_step).eval() : step) / sm->dt;
-    }
-    self->prev_step = step;
-    self->has_step = same;
+  if (sm != nullptr) {  // Phi_dot by a backward difference; across a change of Phi's rank Phi jumps: no rate
+    Dd proj_dot = Dd::Zero();
+    if (self->prev_rank == exact && self->prev_proj.rows() == Dim) proj_dot.noalias() = (proj - self->prev_proj) / sm->dt;
     self->prev_proj = proj;
     self->prev_rank = exact;
     self_motion_law(proj, proj_dot, sm->error, self->xdot.data() + self->row, sm->kp, sm->kv, sm->ke, a_ref);

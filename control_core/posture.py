@@ -18,7 +18,7 @@ level inverts exactly. Its damped inverse delivers a fraction (s / t s_max)^2 of
 direction below its threshold, so with such a direction in Phi the level reaches something else than
 Phi v and the argument fails; a direction enters Phi at PHI_ENTER times the threshold and leaves below it
 (control_core.linalg), so an eigenvalue at the threshold does not switch Phi tick by tick. Phi_dot is
-Phi's change over the coming tick, extrapolated from the last two.
+the backward difference of the last two ticks' Phi (none across a change of its rank).
 
 The naive alternative (eq. 29) commands xddot_p = Phi X and ignores how Phi
 turns; it is kept selectable (PostureMode.NAIVE: the posture task's own PD

@@ -203,14 +203,12 @@ def test_strided_inputs_are_read_by_value_and_outputs_must_be_contiguous():
 
 
 def test_the_self_motion_level_runs_the_law_on_its_projector():
-    """solve's self-motion level: the projector of an ordinary level, Phi_dot as Phi's change over the
-    coming tick (the last change on the second tick of a rank, extrapolated from the last two after; zero
-    on the first tick, after forget() and across a rank change), the law of control_core.posture, written
-    into the level's rows of a_ref."""
+    """solve's self-motion level: the projector of an ordinary level, Phi_dot by a backward difference
+    from the last tick (zero on the first tick, after forget() and across a rank change), the law of
+    control_core.posture, written into the level's rows of a_ref."""
     rng = np.random.default_rng(11)
     first = random_stack(rng, [2, 3, 9])
     second = first._replace(jacobians=[j + 1e-3 * rng.normal(size=j.shape) for j in first.jacobians])
-    third = second._replace(jacobians=[j + 1e-3 * rng.normal(size=j.shape) for j in second.jacobians])
     error = rng.normal(size=9)
     gains, dt = PostureGains(20.0, 9.0, 5.0), 1e-3
     h = Hierarchy(N, RANK_RTOL, PHI_ENTER)
@@ -233,10 +231,6 @@ def test_the_self_motion_level_runs_the_law_on_its_projector():
     np.testing.assert_allclose(a1, self_motion_acceleration(proj1, np.zeros((9, 9)), error, xdot1, gains), atol=1e-9)
     expected = self_motion_acceleration(proj2, (proj2 - proj1) / dt, error, xdot2, gains)
     np.testing.assert_allclose(a2, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
-    a3, rank3, proj3, xdot3 = tick(third)
-    assert rank3 == 7
-    expected = self_motion_acceleration(proj3, (2 * (proj3 - proj2) - (proj2 - proj1)) / dt, error, xdot3, gains)
-    np.testing.assert_allclose(a3, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
     h.forget()
     forgot, _, _, _ = tick(second)
     np.testing.assert_allclose(

@@ -139,7 +139,7 @@ def closed_loop(cm, tilt_rad: float, seed: int, seconds: float = 0.6, goal_speed
     gains = s.ctrl._self_motion_gains(posture)
     residual, scale, lyapunov, rank = [], [], [], []
     damped = 0
-    previous = last_step = None
+    previous = None
     for i in range(int(seconds / dt)):
         hand.move_goal(start + np.array([goal_speed * i * dt, 0.0, 0.0]), dt, smoothing=0.2)
         out = s.ctrl.compute()
@@ -149,11 +149,10 @@ def closed_loop(cm, tilt_rad: float, seed: int, seconds: float = 0.6, goal_speed
         phi, n_damped = posture_projector(s, keep=rank[-1] if rank else 0)
         damped += n_damped
         rank.append(round(np.trace(phi)))
-        # The law's Phi_dot (control_core/_hierarchy.cpp): Phi's change over the coming tick, extrapolated
-        # from the last two; the last one alone on the second tick of a rank; none across a rank change.
-        step = phi - previous if len(rank) > 1 and rank[-1] == rank[-2] else None
-        phi_dot = np.zeros_like(phi) if step is None else (step if last_step is None else 2 * step - last_step) / dt
-        previous, last_step = phi, step
+        # The law's Phi_dot: the backward difference, none across a rank change (control_core/_hierarchy.cpp).
+        same_rank = len(rank) > 1 and rank[-1] == rank[-2]
+        phi_dot = (phi - previous) / dt if same_rank else np.zeros_like(phi)
+        previous = phi
         xdot = state.jacobian @ v
         xddot = state.jacobian @ qddot + state.drift
         e = state.x - posture.goal
