@@ -197,6 +197,11 @@ class BusLink:
         msg = self.bus.recv(timeout_s)
         if msg is None:
             return False
+        self.dispatch(msg)
+        return True
+
+    def dispatch(self, msg: can.Message) -> None:
+        """A received frame to the traffic counter and the Network's subscribers (see `receive`)."""
         self.counter.on_message_received(msg)
         if not (msg.is_error_frame or msg.is_remote_frame):
             callbacks = self.network.subscribers.get(msg.arbitration_id)
@@ -206,7 +211,6 @@ class BusLink:
                         callback(msg.arbitration_id, msg.data, msg.timestamp)
                 except Exception as exc:  # as canopen's MessageListener: a handler's error stops no cycle
                     log.error("bus %s: handler of COB-ID 0x%X failed: %s", self.spec.name, msg.arbitration_id, exc)
-        return True
 
     def subscribe(self, cob_id: int, callback) -> None:
         """Call callback(cob_id, data, timestamp) on the receiving thread for every frame with this COB-ID."""

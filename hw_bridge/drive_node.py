@@ -28,22 +28,22 @@ from hw_bridge.topology import JointSpec
 
 EMCY_HEARTBEAT_LOST = 0x8130  # "life guard error or heartbeat error"
 EMCY_OVERCURRENT = 0x2310  # "continuous over current", for simulated drive faults
-ERROR_REGISTER_GENERIC, ERROR_REGISTER_CURRENT, ERROR_REGISTER_COMMUNICATION = 0x01, 0x02, 0x10
+ERROR_REGISTER_CURRENT, ERROR_REGISTER_COMMUNICATION = 0x02, 0x10  # bits of 0x1001
 CONTROLWORD, TARGET_TORQUE = (0x6040, 0), (0x6071, 0)
 POSITION, VELOCITY, STATUS, TORQUE = (0x6064, 0), (0x606C, 0), (0x6041, 0), (0x6077, 0)
 _RPDO1 = (0x1400, 0x1600)
 
 
 class SimulatedDrive(SimulatedNode):
-    """The drive of joint `spec` on `link`, configured at the factory with the topology's rated and max torque."""
+    """The drive of joint `spec` on `link`. Its motor data (0x6076 rated torque, 0x6072 max torque) start
+    at the EDS defaults, as a drive out of its box does, until a master writes them; the torque it applies
+    is per mille of its own 0x6076."""
 
     def __init__(self, spec: JointSpec, link: BusLink) -> None:
         self.spec = spec
         self.rpdo = Pdo()
-        self.rated_torque_mnm = round(1000 * spec.rated_torque_nm)
-        self.max_torque_per_mille = round(1000 * spec.torque_limit_nm / spec.rated_torque_nm)
         super().__init__(spec.node_id, DRIVE_EDS, link, ((0x1800, 0x1A00), (0x1801, 0x1A01)), DRIVE_TX_OBJECTS)
-        self.values.update(dict.fromkeys(DRIVE_RX_OBJECTS, 0))
+        self.track(DRIVE_RX_OBJECTS)
         self.reset()
 
     def reset(self) -> None:
@@ -56,8 +56,9 @@ class SimulatedDrive(SimulatedNode):
         self.master_lost = False
         self.error_code = 0
         self._controlword: int | None = None  # latched from the last RPDO, applied at SYNC
-        self.store(0x6076, self.rated_torque_mnm, "<I")
-        self.store(0x6072, self.max_torque_per_mille, "<H")
+        od = self.node.object_dictionary
+        self.rated_torque_mnm = int(od[0x6076].default)
+        self.max_torque_per_mille = int(od[0x6072].default)
         if self.rpdo.cob_id:
             self.link.network.unsubscribe(self.rpdo.cob_id, self._on_rpdo)
             self.rpdo.cob_id = 0
@@ -145,7 +146,7 @@ class SimulatedDrive(SimulatedNode):
         self.machine.on_controlword(controlword)
         if was is State.FAULT and self.machine.state is not State.FAULT:  # a fault reset
             self.error_code = 0
-            self.node.emcy.reset()
+            self.emcy_reset()
 
     @property
     def torque_enabled(self) -> bool:
@@ -158,13 +159,15 @@ class SimulatedDrive(SimulatedNode):
         limit = self.max_torque_per_mille
         return max(-limit, min(limit, self.values[TARGET_TORQUE]))
 
-    def publish(self, position: int, velocity: int, torque: int, stopped: bool) -> None:
-        """After the physics step (bus units): the state machine's automatic transitions, then the TPDOs."""
+    def publish(self, position: int, velocity: int, torque: int, stopped: bool, send: bool = True) -> None:
+        """After the physics step (bus units): the state machine's automatic transitions, then the TPDOs
+        (unless not `send`: no SYNC came on this drive's bus)."""
         self.machine.tick(stopped=stopped)
         values = self.values
         values[POSITION], values[VELOCITY], values[TORQUE] = position, velocity, torque
         values[STATUS] = self.machine.statusword
-        self.send_tpdos()
+        if send:
+            self.send_tpdos()
 
     # -- safety -----------------------------------------------------------------------------------
     def heard_master(self, now_s: float) -> None:
@@ -178,7 +181,7 @@ class SimulatedDrive(SimulatedNode):
         if now_s - self._master_heard_s > self.consumer_ms / 1000:
             self.master_lost = True
             self._abort_connection()
-            self._emcy(EMCY_HEARTBEAT_LOST, ERROR_REGISTER_GENERIC | ERROR_REGISTER_COMMUNICATION)
+            self._emcy(EMCY_HEARTBEAT_LOST, ERROR_REGISTER_COMMUNICATION)
 
     def _abort_connection(self) -> None:
         if self.abort_option == ABORT_FAULT:
@@ -191,8 +194,8 @@ class SimulatedDrive(SimulatedNode):
     def inject_fault(self, code: int = EMCY_OVERCURRENT) -> None:
         """A simulated drive fault (e.g. over current): Fault reaction, EMCY, latched until a fault reset."""
         self.machine.on_fault()
-        self._emcy(code, ERROR_REGISTER_GENERIC | ERROR_REGISTER_CURRENT)
+        self._emcy(code, ERROR_REGISTER_CURRENT)
 
     def _emcy(self, code: int, register: int) -> None:
         self.error_code = code
-        self.node.emcy.send(code, register)
+        self.emcy(code, register)

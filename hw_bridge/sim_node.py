@@ -5,16 +5,22 @@ canopen's LocalNode (SDO server, NMT slave, EMCY producer). canopen has no
 SYNC-driven PDOs, so this class adds them: PDO mappings written over SDO (CiA 301
 procedure: COB-ID invalid, sub 0 = 0, entries, sub 0 = n, COB-ID valid) are
 compiled into struct codecs, and `send_tpdos` sends the synchronous TPDOs from
-the node's live values. Values are kept in bus units (ints) by object address.
+the node's live values. Values are kept in bus units (ints) by object address,
+and hold their EDS defaults from power-on until the device writes them.
+
+What CiA 301 asks of every device and canopen's LocalNode leaves to it: the error
+register 0x1001 and the pre-defined error field 0x1003 follow the EMCYs (`emcy`,
+`emcy_reset`); in NMT Stopped the node answers NMT and sends its heartbeat only
+(no SDO reply, no PDO, no EMCY).
 """
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Mapping
 from pathlib import Path
 
 import canopen
+from canopen.objectdictionary import ODVariable
 from canopen.pdo.base import PDO_NOT_VALID
 from canopen.sdo import SdoAbortedError
 
@@ -28,6 +34,8 @@ ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_LENGTH = 0x06040042
 ABORT_STATE = 0x08000022  # "data cannot be transferred or stored because of the present device state"
 _NMT_RESET_COMMUNICATION, _NMT_PRE_OPERATIONAL = 0x82, 0x80
+ERROR_REGISTER, ERROR_FIELD = 0x1001, 0x1003
+ERROR_REGISTER_GENERIC = 0x01  # bit 0 of 0x1001: set while any error is (CiA 301)
 
 Address = tuple[int, int]
 
@@ -66,22 +74,45 @@ class SimulatedNode:
         self.link = link
         self.node = canopen.LocalNode(node_id, canopen.import_od(str(eds), node_id))
         link.network.add_node(self.node)
-        link.expect(self.node.sdo.rx_cobid)  # SDO requests
+        # SDO requests through the NMT state's gate: a Stopped node does not answer them.
+        link.network.unsubscribe(self.node.sdo.rx_cobid, self.node.sdo.on_request)
+        link.subscribe(self.node.sdo.rx_cobid, self._on_sdo_request)
         self._tx_indices = tx
         self._tx_objects = tx_objects
         self.tpdos = tuple(Pdo() for _ in tx)
-        self.values: dict[Address, int] = dict.fromkeys(tx_objects, 0)
+        self._defaults: dict[Address, int] = {}
+        self.values: dict[Address, int] = {}
+        self.track(tx_objects)
+        self._error_fields = len(self.node.object_dictionary[ERROR_FIELD]) - 1  # sub 0 counts them
+        self.error_register = 0
+        self.error_history: list[int] = []  # 0x1003 sub 1.., newest first
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
         link.subscribe(0, self._after_nmt)  # after the LocalNode's own NMT handler
+
+    def track(self, addresses) -> None:
+        """Keep these objects' live values here (bus units), starting from their EDS defaults."""
+        od = self.node.object_dictionary
+        for index, subindex in addresses:
+            entry = od[index]
+            variable = entry if isinstance(entry, ODVariable) else entry[subindex]
+            self._defaults[index, subindex] = int(variable.default or 0)
+        self.values.update(self._defaults)
 
     @property
     def operational(self) -> bool:
         return self.node.nmt.state == "OPERATIONAL"
 
+    @property
+    def stopped(self) -> bool:
+        return self.node.nmt.state == "STOPPED"
+
     def power_on(self) -> None:
         """Power-on or NMT reset: EDS defaults, boot-up message, pre-operational (the link must be connected)."""
         self.node.data_store.clear()
+        self.values.update(self._defaults)
+        self.error_register = 0
+        self.error_history.clear()
         self.reset()
         for pdo, (comm, mapping) in zip(self.tpdos, self._tx_indices, strict=True):
             self._load_pdo(pdo, comm, mapping, self._tx_objects)
@@ -101,12 +132,41 @@ class SimulatedNode:
     def on_nmt_state(self) -> None:
         """The NMT state changed to anything but a reset (subclasses)."""
 
+    def _on_sdo_request(self, cob_id: int, data: bytearray, timestamp: float) -> None:
+        if not self.stopped:
+            self.node.sdo.on_request(cob_id, data, timestamp)
+
+    # -- errors -----------------------------------------------------------------------------------
+    def emcy(self, code: int, register: int) -> None:
+        """An error: 0x1001 gains `register`'s bits (and the generic one), 0x1003 the code, newest first,
+        and the EMCY carries both. A Stopped node records it and sends nothing."""
+        self.error_register |= register | ERROR_REGISTER_GENERIC
+        self.error_history = [code, *self.error_history][: self._error_fields]
+        if not self.stopped:
+            self.node.emcy.send(code, self.error_register)
+
+    def emcy_reset(self) -> None:
+        """Every error cleared: 0x1001 = 0 and the "error reset / no error" EMCY; 0x1003 keeps the history
+        until a master writes 0 to its sub-index 0."""
+        self.error_register = 0
+        if not self.stopped:
+            self.node.emcy.reset(0)
+
     # -- object dictionary ------------------------------------------------------------------------
     def _on_read(self, index: int, subindex: int, od) -> int | None:
+        if index == ERROR_REGISTER:
+            return self.error_register
+        if index == ERROR_FIELD:
+            history = self.error_history
+            return len(history) if subindex == 0 else (history[subindex - 1] if subindex <= len(history) else 0)
         return self.values.get((index, subindex))
 
     def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
         value = od.decode_raw(data)
+        if index == ERROR_FIELD and subindex == 0:
+            if value != 0:
+                raise SdoAbortedError(ABORT_VALUE_RANGE)  # only 0 may be written: it clears the history
+            self.error_history.clear()
         for pdo, (comm, mapping) in zip(self.tpdos, self._tx_indices, strict=True):
             if index == comm:
                 self._write_comm(pdo, subindex, value, synchronous_only=True)
@@ -136,10 +196,6 @@ class SimulatedNode:
         count = self.node.sdo[mapping][0].raw
         values = [self.node.sdo[mapping][k].raw for k in range(1, count + 1)]
         pdo.set_mapping(PdoMapping.from_mapping_values(f"0x{mapping:04X}", values, known) if count else None)
-
-    def store(self, index: int, value: int, fmt: str) -> None:
-        """Set an object's stored value as if written by the vendor's tool (no callbacks)."""
-        self.node.data_store[index] = {0: struct.pack(fmt, value)}
 
     # -- the cycle --------------------------------------------------------------------------------
     def send_tpdos(self) -> None:

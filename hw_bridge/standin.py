@@ -6,11 +6,16 @@ SYNC of a cycle has arrived on every bus (each bus delivers its frames in order,
 so every RPDO of the cycle is in), the drives apply their latched RPDOs, the
 physics advances one control period, and every node sends its TPDOs.
 
-One thread serves every bus (canopen's notifier threads are stopped): it reads
-each bus up to that bus's SYNC and then leaves it alone until the cycle is
-stepped, so frames of the next cycle wait in the bus's queue; while a SYNC is
-outstanding it polls, so SDO and NMT keep being served and the drives' heartbeat
-consumers keep running even when no master clocks. A master in the same process may
+Every bus is served on its own terms, as if its drives were alone on it: SDO,
+NMT, heartbeat and EMCY frames are served as they arrive, on every bus, whether
+or not any master clocks; a cycle frame (a SYNC, a drive's RPDO) that arrives
+after its bus's SYNC waits for the next cycle. The cycle steps once every
+clocked bus has its SYNC; a bus whose SYNC is still awaited SYNC_LOST_S after
+another bus's is unclocked, and the cycles go on without it until it carries a
+SYNC again (hw_bridge/PROTOCOL.md says what its drives do meanwhile).
+
+One thread serves every bus (canopen's notifier threads are stopped), polling
+each. A master in the same process may
 instead serve the stand-in itself while it waits for feedback (`lockstep()`, as the
 scenarios do): the same dispatch and cycle, on the master's thread.
 
@@ -23,9 +28,11 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import can
 import numpy as np
 
 from hw_bridge.can_bus import BusLink, TrafficStats
@@ -43,6 +50,7 @@ SIMULATED_INTERFACES = ("virtual",)  # besides SocketCAN's vcan* channels
 CYCLE_HISTORY = 10_000  # cycles whose duration StandInStats keeps
 POLL_S = 0.002  # s: how long the server waits on one bus for its SYNC before looking at the others (each
 # wake-up takes the GIL from the controller; SDO on another bus waits at most this long)
+SYNC_LOST_S = 0.1  # s: a bus still without its SYNC this long after another bus's is unclocked
 
 
 @dataclass(frozen=True)
@@ -89,12 +97,18 @@ class StandIn:
         self.topology = topology
         self.world = world
         self.links = {b.name: BusLink(b) for b in topology.buses}
-        self.scaling = JointScaling.from_joints(topology.joints)
+        self.scaling = JointScaling.from_joints(topology.joints)  # the drives' torque: see _drive_scaling
         self.drives: tuple[SimulatedDrive, ...] = ()
         self.imu: SimulatedImu | None = None
-        self._synced: set[str] = set()
+        self._synced: set[str] = set()  # buses whose SYNC of the coming cycle is in
+        self._unclocked: set[str] = set()  # buses the cycles go on without, until their next SYNC
+        self._first_sync_s: float | None = None  # when the coming cycle's first SYNC came in
+        self._held: dict[str, deque[can.Message]] = {name: deque() for name in self.links}
+        self._bus_drives: dict[str, tuple[SimulatedDrive, ...]] = {}
         self.cycles = 0
         self._cycle_s = RecentValues(CYCLE_HISTORY)
+        self._rated: tuple[int, ...] = ()
+        self._scaling = self.scaling
         self._stop = threading.Event()
         self._server: threading.Thread | None = None
 
@@ -106,8 +120,9 @@ class StandIn:
             link.take_over()
         self.drives = tuple(SimulatedDrive(j, self.links[j.bus]) for j in self.topology.joints)
         self.imu = SimulatedImu(self.topology.imu.node_id, self.links[self.topology.imu.bus])
+        self._bus_drives = {name: tuple(d for d in self.drives if d.spec.bus == name) for name in self.links}
         for name, link in self.links.items():
-            link.subscribe(SYNC_COB_ID, lambda _c, _d, _t, bus=name: self._synced.add(bus))
+            link.subscribe(SYNC_COB_ID, lambda _c, _d, _t, bus=name: self._on_sync(bus))
             link.subscribe(heartbeat_cob_id(MASTER_NODE_ID), lambda _c, _d, _t, bus=name: self._on_heartbeat(bus))
         for node in (*self.drives, self.imu):
             node.power_on()
@@ -151,25 +166,56 @@ class StandIn:
         while not self._stop.is_set():
             waiting = self._serve_pending()
             if waiting is not None:
-                waiting.receive(POLL_S)
+                self._take(waiting, POLL_S)
 
-    def _serve_pending(self) -> BusLink | None:
-        """Dispatch what has come in, up to each bus's SYNC, and step the cycle once every SYNC is in.
+    def _serve_pending(self) -> str | None:
+        """Serve what has come in on every bus and step the cycle once every clocked bus has its SYNC.
 
-        Returns None if the cycle was stepped, else a bus whose SYNC is still outstanding.
+        Returns None if the cycle was stepped, else the bus to wait on (one whose SYNC is awaited).
         """
-        waiting = None
-        for name, link in self.links.items():
-            while name not in self._synced and link.receive(0.0):
+        for name in self.links:
+            while self._take(name, 0.0):
                 pass
-            if waiting is None and name not in self._synced:
-                waiting = link
-        if waiting is None:  # the cycle's SYNC is in on every bus
-            self._synced.clear()
-            self._cycle()
+        awaited = [name for name in self.links if name not in self._synced and name not in self._unclocked]
+        if self._synced and awaited and time.monotonic() - self._first_sync_s > SYNC_LOST_S:
+            self._unclocked.update(awaited)
+            awaited = []
+        if self._synced and not awaited:
+            synced, self._synced, self._first_sync_s = self._synced, set(), None
+            self._cycle(synced)
+            for name in synced:
+                self._release(name)
+            return None
+        self._check_heartbeats()
+        return awaited[0] if awaited else next(iter(self.links))
+
+    def _take(self, bus: str, timeout_s: float) -> bool:
+        """Receive one frame of `bus` (waiting up to timeout_s): a cycle frame after the bus's SYNC is held
+        for the next cycle, anything else served at once. False if none came."""
+        link = self.links[bus]
+        msg = link.bus.recv(timeout_s)
+        if msg is None:
+            return False
+        if bus in self._synced and self._is_cycle_frame(bus, msg.arbitration_id):
+            self._held[bus].append(msg)
         else:
-            self._check_heartbeats()
-        return waiting
+            link.dispatch(msg)
+        return True
+
+    def _is_cycle_frame(self, bus: str, cob_id: int) -> bool:
+        return cob_id == SYNC_COB_ID or any(d.rpdo.cob_id == cob_id for d in self._bus_drives[bus])
+
+    def _release(self, bus: str) -> None:
+        """After a cycle: the frames `bus` held for it, in order, up to its next SYNC."""
+        held, link = self._held[bus], self.links[bus]
+        while held and bus not in self._synced:
+            link.dispatch(held.popleft())
+
+    def _on_sync(self, bus: str) -> None:
+        if not self._synced:
+            self._first_sync_s = time.monotonic()
+        self._synced.add(bus)
+        self._unclocked.discard(bus)
 
     def lockstep(self) -> Callable[[], bool]:
         """Stop the server thread; return the function that serves the stand-in from now on.
@@ -211,18 +257,21 @@ class StandIn:
         for d in self.drives:
             d.check_master(now)
 
-    def _cycle(self) -> None:
+    def _cycle(self, synced: set[str]) -> None:
+        """One physics period; the drives and the IMU of the buses in `synced` latch and publish."""
         start = time.perf_counter()
         self._check_heartbeats()
-        for d in self.drives:
-            d.on_sync()
+        clocked = [d.spec.bus in synced for d in self.drives]
+        for d, on in zip(self.drives, clocked, strict=True):
+            if on:
+                d.on_sync()
         enabled = [d.torque_enabled for d in self.drives]
         targets = [d.target_per_mille() if on else 0 for d, on in zip(self.drives, enabled, strict=True)]
-        torque = self.scaling.torque_si(targets)
+        s = self._drive_scaling()
+        torque = s.torque_si(targets)
         self.world.set_enabled(np.array(enabled))
         self.world.step(torque)
         fb = self.world.feedback()
-        s = self.scaling
         rows = zip(
             s.counts(fb.position).tolist(),
             s.counts_per_s(fb.velocity).tolist(),
@@ -230,11 +279,22 @@ class StandIn:
             (np.abs(fb.velocity) < STOPPED_SPEED).tolist(),
             strict=True,
         )
-        for d, (position, velocity, torque_pm, stopped) in zip(self.drives, rows, strict=True):
-            d.publish(position, velocity, torque_pm, stopped)
-        self.imu.publish(fb.imu_quat, fb.imu_gyro, fb.imu_accel)
+        for d, on, (position, velocity, torque_pm, stopped) in zip(self.drives, clocked, rows, strict=True):
+            d.publish(position, velocity, torque_pm, stopped, send=on)
+        if self.imu.link.spec.name in synced:
+            self.imu.publish(fb.imu_quat, fb.imu_gyro, fb.imu_accel)
         self._cycle_s.record(time.perf_counter() - start)
         self.cycles += 1
+
+    def _drive_scaling(self) -> JointScaling:
+        """The topology's scaling with each drive's own rated torque (0x6076, as its master last wrote it):
+        a drive's torque is per mille of what it was told its motor is."""
+        rated = tuple(d.rated_torque_mnm for d in self.drives)
+        if rated != self._rated:
+            s = self.scaling
+            self._rated = rated
+            self._scaling = JointScaling(s.counts_per_rad, np.array(rated) / 1000.0, s.direction)
+        return self._scaling
 
     def _on_heartbeat(self, bus: str) -> None:
         now = time.monotonic()

@@ -73,6 +73,9 @@ def test_an_independent_canopen_master_brings_a_drive_up_and_moves_its_joint():
             assert node.sdo[0x6041].raw & 0x4F == 0x40  # Switch on disabled
             assert node.sdo[0x6061].raw == 10
             assert node.sdo[0x6064].raw == 0  # the hip at zero, in counts
+            assert node.sdo[0x6076].raw == 1000  # out of its box: the EDS's motor data, until told
+            node.sdo[0x6076].raw = round(1000 * hip.rated_torque_nm)  # mN m
+            node.sdo[0x6072].raw = round(1000 * hip.torque_limit_nm / hip.rated_torque_nm)  # per mille of it
             node.tpdo.read()
             node.rpdo.read()
             node.nmt.state = "OPERATIONAL"

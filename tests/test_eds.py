@@ -31,6 +31,7 @@ from hw_bridge.pdo import (
     rpdo_cob_id,
     tpdo_cob_id,
 )
+from hw_bridge.topology import load_topology
 
 TYPES = {(8, False): dt.UNSIGNED8, (8, True): dt.INTEGER8, (16, False): dt.UNSIGNED16, (16, True): dt.INTEGER16}
 TYPES |= {(32, False): dt.UNSIGNED32, (32, True): dt.INTEGER32}
@@ -46,7 +47,7 @@ DRIVE_OBJECTS = {
     0x6007: (dt.INTEGER16, "rw", 3),
     0x603F: (dt.UNSIGNED16, "ro", 0),
     0x6040: (dt.UNSIGNED16, "rw", 0),
-    0x6041: (dt.UNSIGNED16, "ro", 0),
+    0x6041: (dt.UNSIGNED16, "ro", 0x0250),  # Switch on disabled, voltage enabled, remote: after power-on
     0x605A: (dt.INTEGER16, "rw", DriveStateMachine().quick_stop_option_code),
     0x6060: (dt.INTEGER8, "rw", 10),
     0x6061: (dt.INTEGER8, "ro", 10),
@@ -131,6 +132,9 @@ def test_drive_defaults() -> None:
     for index, (data_type, access, default) in DRIVE_OBJECTS.items():
         assert (od[index].data_type, od[index].access_type, od[index].default) == (data_type, access, default), index
     assert od[0x6502].default & (1 << 9)  # supports cyclic synchronous torque
+    machine = DriveStateMachine()
+    machine.tick(stopped=True)  # the drive's initialisation at power-on
+    assert od[0x6041].default == machine.statusword
 
 
 def test_imu_defaults() -> None:
@@ -168,3 +172,16 @@ def test_cia306_structure(path: Path) -> None:
         for s in subs or [f"{index:04X}"]:
             assert eds[s]["AccessType"] in ("ro", "rw", "const")
             assert int(eds[s]["DataType"], 0) in TYPES.values()
+
+
+def test_the_heartbeat_times_of_the_presets_are_documented() -> None:
+    """PROTOCOL.md's table and the drive EDS's comments state what the master writes to 0x1016."""
+    protocol = (Path(DRIVE_EDS).parents[1] / "PROTOCOL.md").read_text()
+    comments = configparser.ConfigParser()
+    comments.read(DRIVE_EDS)
+    eds_text = " ".join(v for k, v in comments["Comments"].items() if k.startswith("line"))
+    for name in ("sim", "vcan", "real"):
+        t = load_topology(name)
+        row = next(line for line in protocol.splitlines() if line.startswith("|") and f"`{name}`" in line)
+        assert f"| {t.master_heartbeat_ms} ms | {t.heartbeat_consumer_ms} ms |" in row, name
+        assert f"{t.heartbeat_consumer_ms} ms" in eds_text and f"{t.master_heartbeat_ms} ms" in eds_text, name
