@@ -13,7 +13,6 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from control_core.linalg import cross_rows
 from models.mjcf_builder import WHEEL_JOINTS
 from models.state_conversion import actuated_addresses
 
@@ -62,8 +61,8 @@ class JointServo:
         w = twist[2] * normal
         axles = data.xmat[self._wheel_body].reshape(3, 3, 3)[:, :, 2]
         lever = data.xpos[self._wheel_body] - self.radius * normal - data.xpos[self._base]
-        v_point = v + cross_rows(w, lever)
-        u = cross_rows(normal, axles)
+        v_point = v + np.cross(w, lever)
+        u = np.cross(normal, axles)
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         return -np.einsum("ij,ij->i", u, v_point) / self.radius
 
