@@ -31,6 +31,7 @@ from hw_bridge.sim_world import SimWorld
 from hw_bridge.standin import StandIn, world_for
 from hw_bridge.topology import Topology, load_topology
 from models.controller_model import build_controller_model
+from models.joints import N_ACTUATED
 
 
 @contextmanager
@@ -102,7 +103,7 @@ def run(seconds: float, paced: bool, lockstep: bool, cm) -> None:
 def bridge_alone(seconds: float) -> None:
     """Master and stand-in in lockstep, unpaced, a fixed command (zero torque, every drive enabled)."""
     with bridge(lockstep=True) as (topo, _world, standin, master):
-        core = FixedCommand(DriveCommand(torque=np.zeros(12), enable=np.ones(12, bool)))
+        core = FixedCommand(DriveCommand(torque=np.zeros(N_ACTUATED), enable=np.ones(N_ACTUATED, bool)))
         ControlLoop(master, core, topo.period_s, paced=False).run(300)
         ticks = round(seconds / topo.period_s)
         stats = ControlLoop(master, core, topo.period_s, paced=False).run(ticks)

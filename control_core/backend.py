@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.mjcf_builder import ACTUATED_JOINTS
+from models.joints import N_ACTUATED
 
 
 @dataclass(frozen=True)
@@ -57,8 +57,7 @@ class DriveCommand:
     @classmethod
     def disabled(cls) -> DriveCommand:
         """Every drive disabled at zero torque: the brakes and dynamic braking hold the robot."""
-        n = len(ACTUATED_JOINTS)
-        return cls(np.zeros(n), np.zeros(n, bool))
+        return cls(np.zeros(N_ACTUATED), np.zeros(N_ACTUATED, bool))
 
 
 class Backend(ABC):

@@ -63,6 +63,7 @@ from control_core.tasks import (
 )
 from control_core.tilt_rate import TiltRate
 from models.controller_model import ControllerModel
+from models.joints import BASE, N_ACTUATED, UPPER_BODY
 
 ENABLE_RAMP_S = 0.3
 # How fast task goals follow their targets (and glide in after enabling).
@@ -135,13 +136,11 @@ FAULT_HOLD_S = 0.05
 # spinning (seen: 4 m/s of slip at the ramp's foot, and a kick to the base when the wheel landed).
 TRACTION_DAMPING = 0.5  # N m per rad/s (a free wheel, ~0.005 kg m^2, settles in ~10 ms)
 TRACTION_HOLD_S = 0.05
-UPPER = slice(3, 12)  # waist, hip, arm in actuated order
 # What a tick reports for a level that did not run (read-only: shared by every report).
-_NO_COM, _NO_HAND, _NO_POSTURE = (np.full(n, np.nan) for n in (2, 3, 9))
+_NO_COM, _NO_HAND, _NO_POSTURE = (np.full(n, np.nan) for n in (2, 3, PostureTask.dim))
 _COM_TARGET = np.zeros(2)  # the COM over the middle of the support
 for _unset in (_NO_COM, _NO_HAND, _NO_POSTURE, _COM_TARGET):
     _unset.setflags(write=False)
-WHEELS = slice(0, 3)
 
 
 def _glided(gains: Gains, kp: float, kv: float, alpha: float) -> Gains:
@@ -239,8 +238,8 @@ class ControlCore:
         self._intent = intent
         self._force_feedforward = intent.hand_force_feedforward
         self._feedback_ok = True
-        self._last_tau = np.zeros(12)
-        self._fade_from = np.zeros(12)
+        self._last_tau = np.zeros(N_ACTUATED)
+        self._fade_from = np.zeros(N_ACTUATED)
         self._fade_left = 0.0
         self._traction_s = np.zeros(3)  # per wheel: how long its traction damping still holds
         self._parked = False
@@ -544,10 +543,10 @@ class ControlCore:
         active = intent.upper_body_enabled and not stopped
         self._ramp = min(self._ramp + self.dt / ENABLE_RAMP_S, 1.0) if active else 0.0
         self._apply_intent(intent, active, ramped=self._ramp >= 1.0)
-        enable = np.zeros(12, bool)
+        enable = np.zeros(N_ACTUATED, bool)
         if not stopped:
-            enable[UPPER] = intent.upper_body_enabled
-            enable[WHEELS] = intent.base_enabled
+            enable[UPPER_BODY] = intent.upper_body_enabled
+            enable[BASE] = intent.base_enabled
         self._update_parking(intent, active)
         if not self._feedback_ok:
             out = self.controller.held()  # a malformed cycle: hold the last torque
@@ -572,7 +571,7 @@ class ControlCore:
         if self._feedback_ok:  # a malformed cycle holds the last torque, traction's included
             self._traction(fb, tau, enable)
         if self._ramp < 1.0:
-            tau[UPPER] *= self._ramp
+            tau[UPPER_BODY] *= self._ramp
         if self._fade_left > 0:
             weight = self._fade_left / CROSSFADE_S
             tau = np.where(enable, weight * self._fade_from + (1.0 - weight) * tau, 0.0)
@@ -586,10 +585,10 @@ class ControlCore:
         if slipping is not None:
             self._traction_s[slipping] = TRACTION_HOLD_S
         if np.count_nonzero(self._traction_s):
-            held = (self._traction_s > 0) & enable[WHEELS]
-            damping = -TRACTION_DAMPING * (fb.velocity[WHEELS] - self.estimator.qdot_act[WHEELS])
-            limit = self.cm.torque_limits[WHEELS]
-            tau[WHEELS] = np.where(held, np.clip(damping, -limit, limit), tau[WHEELS])
+            held = (self._traction_s > 0) & enable[BASE]
+            damping = -TRACTION_DAMPING * (fb.velocity[BASE] - self.estimator.qdot_act[BASE])
+            limit = self.cm.torque_limits[BASE]
+            tau[BASE] = np.where(held, np.clip(damping, -limit, limit), tau[BASE])
             self._traction_s = np.maximum(self._traction_s - self.dt, 0.0)
 
     def _update_parking(self, intent: Intent, active: bool) -> None:
@@ -621,10 +620,10 @@ class ControlCore:
     def _hold_base(self, fb: BusFeedback) -> ControlOutput:
         """Upper body off: no whole-body law; an enabled base only damps its wheels."""
         self.controller.reset()
-        tau = np.zeros(12)
-        tau[WHEELS] = -2.0 * fb.velocity[WHEELS]
+        tau = np.zeros(N_ACTUATED)
+        tau[BASE] = -2.0 * fb.velocity[BASE]
         tau = np.clip(tau, -self.cm.torque_limits, self.cm.torque_limits)
-        return ControlOutput(tau, tau, np.zeros(12, bool), (), valid=True)
+        return ControlOutput(tau, tau, np.zeros(N_ACTUATED, bool), (), valid=True)
 
     def _report(self, fb, est: EstimatedState, out: ControlOutput, tau, enable) -> TickReport:
         levels = {lvl.name: lvl.error for lvl in out.levels}

@@ -40,6 +40,7 @@ from control_core.backend import BusFeedback
 from control_core.constraints import ConstrainedDynamics
 from control_core.dynamics import RobotDynamics
 from control_core.odometry import WheelOdometry
+from models.joints import BASE
 
 
 class EstimatedState(NamedTuple):
@@ -89,7 +90,7 @@ class StateEstimator:
         if self.cons.wheels_locked:
             self.wheels.reset()
         else:
-            qdot[0:3] = self.wheels.wheel_speeds(qdot[0:3], yaw_rate)
+            qdot[BASE] = self.wheels.wheel_speeds(qdot[BASE], yaw_rate)
         self.qdot_act = qdot
         v = self.cons.velocity_from_actuated(qdot)
         v[5] = yaw_rate

@@ -25,7 +25,7 @@ from control_core import _dynamics
 from control_core.dynamics import RobotDynamics
 from control_core.errors import ConfigError
 from control_core.linalg import all_finite
-from models.mjcf_builder import ACTUATED_JOINTS, HOME_JOINTS
+from models.joints import HOME_JOINTS, UPPER_BODY_JOINTS
 
 
 class TaskState(NamedTuple):
@@ -216,12 +216,12 @@ class PostureTask(Task):
     thorax follows the hip through the wire.
     """
 
-    name, dim = "posture", 9
+    JOINTS = UPPER_BODY_JOINTS
+    name, dim = "posture", len(JOINTS)
     # The posture level keeps weakly controllable directions (through the base's
     # coupling) whose eigenvalues sit just above the rank cut: undamped, they
     # would flicker in and out of the rank with gains of 1e5.
     max_error, singular_threshold = 0.5, 1e-4
-    JOINTS = ACTUATED_JOINTS[3:]  # waist, hip, arm_j0..6
 
     def __init__(self, goal: np.ndarray, gains: Gains, dyn: RobotDynamics) -> None:
         super().__init__(goal, gains)

@@ -69,13 +69,12 @@ from hw_bridge.pdo import (
 )
 from hw_bridge.recent import RecentValues
 from hw_bridge.topology import Topology
+from models.joints import BASE, N_ACTUATED, UPPER_BODY
 
 log = logging.getLogger(__name__)
 CIA402_PROFILE = 0x0192  # 0x1000 low word of a drive
 NMT_OPERATIONAL_STATE = 0x05  # the master's heartbeat payload
 LIVENESS_FAULT = -1  # fault code of a drive whose feedback stopped (EMCY codes are >= 0)
-UPPER_BODY = slice(3, 12)  # waist, hip, arm in actuated order
-BASE = slice(0, 3)
 IMU_FIELDS = (slice(0, 4), slice(4, 7), slice(7, 10))  # of each IMU TPDO
 
 
@@ -91,7 +90,7 @@ class Group(enum.Enum):
         return _GROUP_JOINTS[self]
 
 
-_GROUP_JOINTS = {Group.UPPER_BODY: UPPER_BODY, Group.BASE: BASE, Group.ALL: slice(0, 12)}
+_GROUP_JOINTS = {Group.UPPER_BODY: UPPER_BODY, Group.BASE: BASE, Group.ALL: slice(0, N_ACTUATED)}
 # The controlword for each (drive state, target state, fault reset requested): one lookup a drive a cycle.
 _TARGETS = (State.OPERATION_ENABLED, State.SWITCH_ON_DISABLED, State.QUICK_STOP_ACTIVE)
 _CONTROLWORD = {

@@ -21,7 +21,7 @@ from control_core.backend import BusFeedback
 from control_core.linalg import cross3
 from models.brakes import DriveBrakes
 from models.drive_check import load, wheel_index_of_geoms
-from models.mjcf_builder import ACTUATED_JOINTS
+from models.joints import ACTUATED_JOINTS, N_ACTUATED, WHEEL_JOINTS
 from models.parameters import load_parameters
 from models.state_conversion import actuated_addresses
 
@@ -56,8 +56,8 @@ class SimWorld:
         self.brakes = DriveBrakes(self.model, params)
         self._qadr, self._vadr, self._actuator = actuated_addresses(self.model)
         self.torque_limits = self.model.actuator_ctrlrange[self._actuator, 1].copy()
-        self._enabled = np.ones(12, bool)
-        self.set_enabled(np.zeros(12, bool))  # the robot powers up with every drive disabled
+        self._enabled = np.ones(N_ACTUATED, bool)
+        self.set_enabled(np.zeros(N_ACTUATED, bool))  # the robot powers up with every drive disabled
         self._sensor = {}
         for name in ("imu_quat", "imu_gyro", "imu_accel"):
             sensor = self.model.sensor(name).id
@@ -65,11 +65,11 @@ class SimWorld:
             self._sensor[name] = slice(start, start + self.model.sensor_dim[sensor])
         self._noise = imu_noise or ImuNoise()
         self._rng = np.random.default_rng(seed)
-        self._applied = np.zeros(12)
+        self._applied = np.zeros(N_ACTUATED)
         self._normal_forces = np.zeros(3)
         self.hand_site = self.model.site("hand").id
         self._base_body = self.model.body("base").id
-        self._wheel_bodies = np.array([self.model.body(f"{w}_link").id for w in ACTUATED_JOINTS[:3]])
+        self._wheel_bodies = np.array([self.model.body(f"{w}_link").id for w in WHEEL_JOINTS])
         self._wheel_of_geom = wheel_index_of_geoms(self.model)
         self._wheel_velocity = np.zeros(6)  # mj_objectVelocity's output, reused
         self._hip_q = self.model.jnt_qposadr[self.model.joint("hip").id]
@@ -120,7 +120,7 @@ class SimWorld:
             velocity=d.qvel[self._vadr].copy(),
             torque=self._applied.copy(),
             enabled=self._enabled.copy(),
-            fault=np.zeros(12, bool),
+            fault=np.zeros(N_ACTUATED, bool),
             imu_quat=quat,
             imu_gyro=gyro,
             imu_accel=accel,

@@ -26,7 +26,7 @@ from typing import get_type_hints
 
 from hw_bridge.errors import TopologyError
 from hw_bridge.pdo import I16_MAX, MASTER_NODE_ID  # 0x6071 target torque is i16 per mille of rated torque
-from models.mjcf_builder import ACTUATED_JOINTS
+from models.joints import ACTUATED_JOINTS
 from models.parameters import Parameters, load_parameters
 
 PRESET_DIR = Path(__file__).with_name("topologies")

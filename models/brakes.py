@@ -16,7 +16,7 @@ from __future__ import annotations
 import mujoco
 
 from models.errors import ModelError
-from models.mjcf_builder import ACTUATED_JOINTS, ARM_JOINTS
+from models.joints import ACTUATED_JOINTS, ARM_JOINTS
 from models.parameters import DEFAULT_PARAMETERS, Parameters, load_parameters
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 from models.errors import ModelError
-from models.mjcf_builder import ACTUATED_JOINTS, HOME_JOINTS, WHEEL_JOINTS
+from models.joints import ACTUATED_JOINTS, ARM_JOINTS, HOME_JOINTS, WHEEL_JOINTS
 from models.parameters import DEFAULT_PARAMETERS, load_parameters
 from models.paths import MJCF_DIR, ROBOT_FILES
 
@@ -84,7 +84,7 @@ def build_controller_model(source: Path | None = None, parameters: Path = DEFAUL
         raise ModelError(f"controller model source {source} is missing: run `python -m models.build`")
     model = pin.buildModelFromMJCF(str(source))
     names = list(model.names)
-    expected = ["universe", "root", *WHEEL_JOINTS, "waist", "hip", "thorax", *ACTUATED_JOINTS[5:]]
+    expected = ["universe", "root", *WHEEL_JOINTS, "waist", "hip", "thorax", *ARM_JOINTS]
     if names != expected:
         raise ModelError(f"controller model joints {names}: expected {expected}")
     p = load_parameters(parameters)

@@ -15,7 +15,7 @@ import numpy as np
 
 import models
 from models.joint_servo import BaseTwist, JointServo
-from models.mjcf_builder import WHEEL_JOINTS
+from models.joints import WHEEL_JOINTS
 from models.parameters import load_parameters
 
 # Tipping: the base axis leaves the local ground normal by more than this (a

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from models.mjcf_builder import WHEEL_JOINTS
+from models.joints import BASE, N_ACTUATED, UPPER_BODY, WHEEL_JOINTS
 from models.state_conversion import actuated_addresses
 
 # Joint PD gains for waist, hip, arm_j0..6 (N m/rad; damping = ratio * kp, s).
@@ -44,7 +44,7 @@ class JointServo:
         self._base = model.body("base").id
         self._limit = model.actuator_ctrlrange[self._actuator, 1]
         self.radius = wheel_radius
-        self.hold = data.qpos[self._qadr[3:]].copy()
+        self.hold = data.qpos[self._qadr[UPPER_BODY]].copy()
         self.twist = BaseTwist()
         self._slewed = np.zeros(3)  # vx, vy, yaw rate actually commanded now
         self._integral = np.zeros(3)
@@ -69,14 +69,14 @@ class JointServo:
     def torques(self, data: mujoco.MjData) -> np.ndarray:
         """Actuator torques (12,) N m in ACTUATED_JOINTS order, clipped at the drives' limits."""
         q, qd = data.qpos[self._qadr], data.qvel[self._vadr]
-        tau = np.empty(12)
-        tau[3:] = UPPER_KP * (self.hold - q[3:]) - DAMPING_RATIO * UPPER_KP * qd[3:]
+        tau = np.empty(N_ACTUATED)
+        tau[UPPER_BODY] = UPPER_KP * (self.hold - q[UPPER_BODY]) - DAMPING_RATIO * UPPER_KP * qd[UPPER_BODY]
         dt = self._model.opt.timestep
         target = np.array([self.twist.vx, self.twist.vy, self.twist.yaw_rate])
         self._slewed += np.clip(target - self._slewed, -MAX_ACCEL * dt, MAX_ACCEL * dt)
-        error = self.wheel_rates(data, self._slewed) - qd[:3]
+        error = self.wheel_rates(data, self._slewed) - qd[BASE]
         self._integral += error * dt
-        tau[:3] = WHEEL_KP * error + WHEEL_KI * self._integral
+        tau[BASE] = WHEEL_KP * error + WHEEL_KI * self._integral
         return np.minimum(np.maximum(tau, -self._limit), self._limit)
 
     def apply(self, data: mujoco.MjData) -> None:

@@ -23,19 +23,10 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from models.joints import ACTUATED_JOINTS, HOME_JOINTS
 from models.parameters import Link, Parameters
 
 WheelVariant = Literal["rollers", "rigid"]
-
-ACTUATED_JOINTS = (
-    "wheel_1", "wheel_2", "wheel_3", "waist", "hip",
-    "arm_j0", "arm_j1", "arm_j2", "arm_j3", "arm_j4", "arm_j5", "arm_j6",
-)  # fmt: skip
-ARM_JOINTS = ACTUATED_JOINTS[5:]
-WHEEL_JOINTS = ACTUATED_JOINTS[:3]
-
-# Posture of the "home" keyframe: upright, elbow at 90 degrees (forearm forward).
-HOME_JOINTS = {"arm_j3": math.pi / 2}
 
 _MATERIALS = {
     "chassis": "0.22 0.23 0.25 1",

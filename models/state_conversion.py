@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from models.errors import ModelError
-from models.mjcf_builder import ACTUATED_JOINTS
+from models.joints import ACTUATED_JOINTS
 
 
 class ActuatedAddresses(NamedTuple):

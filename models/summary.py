@@ -8,7 +8,7 @@ import mujoco
 
 import models
 from models.controller_model import build_controller_model
-from models.mjcf_builder import ACTUATED_JOINTS
+from models.joints import ACTUATED_JOINTS, ARM_JOINTS, WHEEL_JOINTS
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ def model_summary() -> ModelSummary:
         name = _part(sim.body(b).name)
         parts[name] = parts.get(name, 0.0) + float(sim.body_mass[b])
     joints = []
-    for name in ["wheel_1", "wheel_2", "wheel_3", "waist", "hip", "thorax", *ACTUATED_JOINTS[5:]]:
+    for name in [*WHEEL_JOINTS, "waist", "hip", "thorax", *ARM_JOINTS]:
         j = sim.joint(name)
         limited = bool(sim.jnt_limited[j.id])
         effort = None

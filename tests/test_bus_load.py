@@ -87,7 +87,7 @@ def heartbeat_us(bitrate: int = 1_000_000) -> float:
 
 
 def test_twelve_drives_on_one_classical_bus_are_refused(tmp_path):
-    from models.mjcf_builder import ACTUATED_JOINTS
+    from models.joints import ACTUATED_JOINTS
 
     t = classical_bus(tmp_path, ACTUATED_JOINTS, imu=True)
     with pytest.raises(BusLoadError) as info:

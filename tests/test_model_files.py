@@ -12,6 +12,7 @@ import pytest
 import models
 from models.build import generated_files
 from models.errors import ParameterError, UnknownSceneError
+from models.joints import ACTUATED_JOINTS, N_ACTUATED
 from models.mjcf_builder import folded_wheel_inertia, roller_layouts
 from models.parameters import DEFAULT_PARAMETERS, load_parameters
 from models.paths import MJCF_DIR
@@ -30,7 +31,8 @@ def test_every_scene_loads_with_the_robot_on_the_ground(name):
     mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
     for _ in range(200):
         mujoco.mj_step(model, data)
-    assert model.nu == 12 and [model.actuator(i).name for i in range(12)] == list(models.mjcf_builder.ACTUATED_JOINTS)
+    assert model.nu == N_ACTUATED == 12
+    assert tuple(model.actuator(i).name for i in range(model.nu)) == ACTUATED_JOINTS
     assert data.qpos[2] == pytest.approx(load_parameters().base.wheel_radius, abs=2e-3)
     for sensor in ("imu_quat", "imu_gyro", "imu_accel"):
         assert model.sensor(sensor).id >= 0

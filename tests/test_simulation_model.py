@@ -10,7 +10,8 @@ import models
 from models.brakes import DriveBrakes
 from models.drive_check import drive_over, load
 from models.joint_servo import BaseTwist, JointServo
-from models.mjcf_builder import ACTUATED_JOINTS, rolling_radius_ripple
+from models.joints import ACTUATED_JOINTS, WHEEL_JOINTS
+from models.mjcf_builder import rolling_radius_ripple
 from models.parameters import load_parameters
 
 PARAMS = load_parameters()
@@ -148,7 +149,7 @@ def test_wheel_slip_is_the_contact_point_velocity_along_the_rolling_direction():
         mujoco.mj_forward(m, d)
         n = d.xmat[m.body("base").id].reshape(3, 3)[:, 2]
         expected = []
-        for i, w in enumerate(ACTUATED_JOINTS[:3]):
+        for i, w in enumerate(WHEEL_JOINTS):
             axle = d.xmat[m.body(f"{w}_link").id].reshape(3, 3)[:, 2]
             u = np.cross(n, axle) / np.linalg.norm(np.cross(n, axle))
             expected.append(u @ v + spin[i] * (u @ np.cross(axle, -RADIUS * n)))

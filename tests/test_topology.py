@@ -10,7 +10,7 @@ import pytest
 
 from hw_bridge.errors import TopologyError
 from hw_bridge.topology import PRESETS, load_topology, model_torque_limits, preset_path
-from models.mjcf_builder import ACTUATED_JOINTS
+from models.joints import ACTUATED_JOINTS
 from models.parameters import load_parameters
 
 

@@ -39,7 +39,7 @@ from hw_bridge.recording import BusRecorder
 from hw_bridge.sim_world import SimWorld
 from hw_bridge.standin import is_simulated
 from models.controller_model import ControllerModel, build_controller_model
-from models.mjcf_builder import ACTUATED_JOINTS
+from models.joints import ACTUATED_JOINTS
 from workstation.errors import WorkstationError
 from workstation.grip import HandGrip
 from workstation.robot_link import LinkOptions, RobotLink, open_link, world_for_link

@@ -21,9 +21,8 @@ from multiprocessing import resource_tracker, shared_memory
 import numpy as np
 
 from control_core.intent import FIELDS
-from models.mjcf_builder import ACTUATED_JOINTS
+from models.joints import N_ACTUATED
 
-N_DRIVES = len(ACTUATED_JOINTS)
 GAIN_KEYS = tuple(spec.key for spec in FIELDS)
 
 
@@ -38,7 +37,7 @@ class StatusField:
 
 def status_fields(nq_true: int) -> tuple[StatusField, ...]:
     """The snapshot's fields; nq_true: the simulation's qpos size (0 on a real bus)."""
-    n = N_DRIVES
+    n = N_ACTUATED
     return (
         StatusField("link_open", 1, "1 while a link is open and the loop runs; 0: no link, every drive disabled"),
         StatusField("ticks", 1, "control ticks run since the link opened"),

@@ -35,7 +35,7 @@ from control_core.core import Stage
 from control_core.intent import FIELDS
 from hw_bridge.cia402 import State
 from models.controller_model import build_controller_model
-from models.mjcf_builder import ACTUATED_JOINTS
+from models.joints import ACTUATED_JOINTS, ARM, BASE, TORSO
 from models.state_conversion import StateMap
 from workstation.errors import WorkstationError
 from workstation.grip import DEAD_MAN_S
@@ -58,7 +58,7 @@ STAGES = tuple(Stage)
 REFUSED = object()  # what OperatorUI.act returns for a refused verb
 LINK_CHOICES = ("direct", "sim", "vcan", "real")
 SCENARIOS = ("slope-guide", "slope-goal", "stand")
-GROUP_SLICES = {"wheels": slice(0, 3), "torso": slice(3, 5), "arm": slice(5, 12)}
+GROUP_SLICES = {"wheels": BASE, "torso": TORSO, "arm": ARM}
 HANDLE_SCALE = 0.22
 KEEPALIVE_S = 0.05  # a held drag's point is re-sent this often
 SYNC_HOLD_S = 1.0  # a control the operator just changed is not overwritten from the status for this long
