@@ -169,7 +169,7 @@ class BusLink:
                 self.bus = CopyingVirtualBus(**kwargs)
             else:
                 self.bus = can.Bus(**kwargs)
-        except (OSError, can.CanError) as exc:
+        except (OSError, can.CanError, ValueError) as exc:  # python-can: ValueError for a channel it cannot use
             reason = socketcan_unavailable(self.spec.channel) if self.spec.interface == "socketcan" else None
             raise BridgeError(
                 f"bus {self.spec.name}: cannot open {self.spec.interface}:{self.spec.channel}: {reason or exc}"

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import can
 
-from hw_bridge.errors import RecordingError
+from hw_bridge.errors import BridgeError, RecordingError
 from hw_bridge.topology import Topology
 
 
@@ -38,7 +38,13 @@ class BusRecorder:
             raise RecordingError(self.path, str(exc)) from exc
         for spec in self.topology.buses:
             kwargs = {"fd": True} if spec.fd else {}
-            self._buses.append(can.Bus(interface=spec.interface, channel=spec.channel, **kwargs))
+            try:
+                self._buses.append(can.Bus(interface=spec.interface, channel=spec.channel, **kwargs))
+            except (OSError, can.CanError, ValueError) as exc:  # python-can: ValueError for a channel it cannot use
+                self.stop()
+                raise BridgeError(
+                    f"bus {spec.name}: cannot open {spec.interface}:{spec.channel} to record it: {exc}"
+                ) from exc
         # One file fed by a thread per bus: the Notifier serialises its listeners' calls. It gets a
         # forwarder, whose stop() is Listener's no-op, so that the Logger outlives the readers (stop).
         self._notifier = can.Notifier(self._buses, [_Forward(self._logger)], timeout=0.1)
@@ -53,7 +59,9 @@ class BusRecorder:
             for bus in self._buses:
                 while (msg := bus.recv(0.0)) is not None:
                     self._logger.on_message_received(msg)
+        if self._logger is not None:
             self._logger.stop()
+            self._logger = None
         for bus in self._buses:
             bus.shutdown()
         self._buses.clear()

@@ -325,9 +325,9 @@ def load_topology(source: str | Path) -> Topology:
     """
     path = preset_path(source) if isinstance(source, str) and source in PRESETS else Path(source)
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise TopologyError(str(path), None, f"a preset ({', '.join(PRESETS)}) or a readable file ({exc})") from exc
-    except tomllib.TOMLDecodeError as exc:
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:  # TOML is UTF-8
         raise TopologyError(str(path), None, f"valid TOML ({exc})") from exc
     return topology_from_dict(raw)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from models.errors import ParameterError
+from models.joints import ACTUATED_JOINTS
 
 DEFAULT_PARAMETERS = Path(__file__).with_name("dreamer_parameters.toml")
 
@@ -125,8 +126,22 @@ class Parameters:
 
 def _get(table: dict, key: str, where: str):
     if key not in table:
-        raise ParameterError(f"{where}.{key}", None, "a required key is missing")
+        raise ParameterError(f"{where}.{key}" if where else key, None, "a required key is missing")
     return table[key]
+
+
+def _table(table: dict, key: str, where: str) -> dict:
+    value = _get(table, key, where)
+    if not isinstance(value, dict):
+        raise ParameterError(f"{where}.{key}" if where else key, value, "a table")
+    return value
+
+
+def _number(table: dict, key: str, where: str) -> float:
+    value = _get(table, key, where)
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise ParameterError(f"{where}.{key}", value, "a finite number")
+    return float(value)
 
 
 def _positive(table: dict, key: str, where: str) -> float:
@@ -180,8 +195,8 @@ def _link(name: str, table: dict, where: str, *, jointed: bool) -> Link:
         if abs(norm - 1.0) > 1e-9:
             raise ParameterError(f"{where}.axis", list(axis_raw), "a unit vector")
         axis = tuple(float(x) for x in axis_raw)
-        lower = float(_get(table, "lower", where))
-        upper = float(_get(table, "upper", where))
+        lower = _number(table, "lower", where)
+        upper = _number(table, "upper", where)
         if not lower < upper:
             raise ParameterError(f"{where}.lower/upper", (lower, upper), "lower < upper")
         effort = _nonneg(table, "effort", where) if "effort" in table else 0.0
@@ -205,13 +220,13 @@ def load_parameters(path: Path | str = DEFAULT_PARAMETERS) -> Parameters:
     """Read and validate a parameters file; raise ParameterError naming the bad value."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:  # TOML is UTF-8
         raise ParameterError(str(path), None, f"a readable TOML file ({exc})") from exc
 
-    b, ch = _get(raw, "base", ""), _get(raw, "chassis", "")
-    count = int(_get(b, "wheel_count", "base"))
-    if count != 3:
+    b, ch = _table(raw, "base", ""), _table(raw, "chassis", "")
+    count = _get(b, "wheel_count", "base")
+    if not (isinstance(count, int) and count == 3):
         raise ParameterError("base.wheel_count", count, "3 (the controller assumes three wheels)")
     angles = _vector(b, "wheel_angles_deg", "base", count)
     if _get(b, "wheel_axle", "base") != "radial":
@@ -227,30 +242,30 @@ def load_parameters(path: Path | str = DEFAULT_PARAMETERS) -> Parameters:
         wheel_torque_limit=_positive(b, "wheel_torque_limit", "base"),
         chassis_radius=_positive(ch, "radius", "chassis"),
         chassis_half_height=_positive(ch, "half_height", "chassis"),
-        chassis_center_z=float(_get(ch, "center_z", "chassis")),
-        chassis_com_z=float(_get(ch, "com_z", "chassis")),
+        chassis_center_z=_number(ch, "center_z", "chassis"),
+        chassis_com_z=_number(ch, "com_z", "chassis"),
         chassis_com_xy=_vector(ch, "com_xy", "chassis", 2),  # type: ignore[arg-type]
         column_radius=_positive(ch, "column_radius", "chassis"),
-        imu_z=float(_get(ch, "imu_z", "chassis")),
+        imu_z=_number(ch, "imu_z", "chassis"),
     )
     if base.chassis_center_z - base.chassis_half_height <= -base.wheel_radius:
         raise ParameterError("chassis.center_z", base.chassis_center_z, "a chassis bottom above the ground")
 
-    torso_t = _get(raw, "torso", "")
-    torso = tuple(_link(n, _get(torso_t, n, "torso"), f"torso.{n}", jointed=True) for n in ("waist", "hip", "thorax"))
-    arm_t = _get(raw, "right_arm", "")
+    torso_t = _table(raw, "torso", "")
+    torso = tuple(_link(n, _table(torso_t, n, "torso"), f"torso.{n}", jointed=True) for n in ("waist", "hip", "thorax"))
+    arm_t = _table(raw, "right_arm", "")
     arm_names = ("j0", "j1", "j2", "j3_elbow", "j4", "j5", "j6")
     arm = (
         *(
-            _link(f"arm_j{i}", _get(arm_t, n, "right_arm"), f"right_arm.{n}", jointed=True)
+            _link(f"arm_j{i}", _table(arm_t, n, "right_arm"), f"right_arm.{n}", jointed=True)
             for i, n in enumerate(arm_names)
         ),
-        _link("palm", _get(arm_t, "palm", "right_arm"), "right_arm.palm", jointed=False),
+        _link("palm", _table(arm_t, "palm", "right_arm"), "right_arm.palm", jointed=False),
     )
-    head_t = _get(raw, "head", "")
-    head = tuple(_link(n, t, f"head.{n}", jointed=False) for n, t in head_t.items())
+    head_t = _table(raw, "head", "")
+    head = tuple(_link(n, _table(head_t, n, "head"), f"head.{n}", jointed=False) for n in head_t)
 
-    r = _get(raw, "rollers", "")
+    r = _table(raw, "rollers", "")
     rollers = Rollers(
         per_row=int(_positive(r, "per_row", "rollers")),
         rows=int(_positive(r, "rows", "rollers")),
@@ -268,21 +283,23 @@ def load_parameters(path: Path | str = DEFAULT_PARAMETERS) -> Parameters:
     if rollers.mass * rollers.rows * rollers.per_row >= base.wheel_mass:
         raise ParameterError("rollers.mass", rollers.mass, "rollers lighter than the wheel in all")
 
-    d = _get(raw, "drives", "")
-    braked = tuple(str(j) for j in _get(d, "braked_joints", "drives"))
+    d = _table(raw, "drives", "")
+    braked = _get(d, "braked_joints", "drives")
+    if not isinstance(braked, list) or not all(j in ACTUATED_JOINTS for j in braked):
+        raise ParameterError("drives.braked_joints", braked, f"a list of joints among {', '.join(ACTUATED_JOINTS)}")
     drives = Drives(
-        braked_joints=braked,
+        braked_joints=tuple(braked),
         arm_dynamic_braking_damping=_nonneg(d, "arm_dynamic_braking_damping", "drives"),
         wheel_viscous_damping=_nonneg(d, "wheel_viscous_damping", "drives"),
     )
-    c = _get(raw, "contact", "")
+    c = _table(raw, "contact", "")
     contact = Contact(
         friction=_positive(c, "friction", "contact"),
         solref=_vector(c, "solref", "contact", 2),  # type: ignore[arg-type]
         wire_solref=_vector(c, "wire_solref", "contact", 2),  # type: ignore[arg-type]
         brake_solref=_vector(c, "brake_solref", "contact", 2),  # type: ignore[arg-type]
     )
-    s = _get(raw, "simulation", "")
+    s = _table(raw, "simulation", "")
     timestep = _positive(s, "timestep", "simulation")
     integrator = str(_get(s, "integrator", "simulation"))
     if integrator not in ("Euler", "implicit", "implicitfast", "RK4"):
@@ -303,7 +320,7 @@ def load_parameters(path: Path | str = DEFAULT_PARAMETERS) -> Parameters:
         rollers=rollers,
         drives=drives,
         contact=contact,
-        hand_site=_vector(_get(raw, "sites", ""), "hand", "sites", 3),  # type: ignore[arg-type]
+        hand_site=_vector(_table(raw, "sites", ""), "hand", "sites", 3),  # type: ignore[arg-type]
         timestep=timestep,
         integrator=integrator,
         cone=cone,

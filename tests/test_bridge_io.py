@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import subprocess
 import sys
@@ -12,7 +13,7 @@ import pytest
 
 from control_core.backend import DriveCommand
 from hw_bridge.can_bus import socketcan_unavailable
-from hw_bridge.errors import RecordingError
+from hw_bridge.errors import BridgeError, RecordingError
 from hw_bridge.master import CanMaster, Group
 from hw_bridge.pdo import SYNC_COB_ID, tpdo_cob_id
 from hw_bridge.recording import BusRecorder
@@ -60,6 +61,14 @@ def test_a_recording_that_cannot_be_written_is_refused_before_any_bus_opens(tmp_
     for path, reason in ((blocker / "bus.log", "File exists"), (tmp_path / "bus.xyz", "unknown log format")):
         with pytest.raises(RecordingError, match=f"recording {re.escape(str(path))}: cannot write it .*{reason}"):
             BusRecorder(private_topology(), path).start()  # no_leaks: no bus or thread left behind
+
+
+def test_a_bus_the_recorder_cannot_open_is_refused_by_name(tmp_path):
+    topo = private_topology()
+    last = dataclasses.replace(topo.buses[-1], interface="nosuchif")
+    topo = dataclasses.replace(topo, buses=(*topo.buses[:-1], last))
+    with pytest.raises(BridgeError, match=f"bus {last.name}: cannot open nosuchif:{last.channel} to record it"):
+        BusRecorder(topo, tmp_path / "bus.log").start()  # no_leaks: the buses it had opened are shut down
 
 
 def simulate(*args: str) -> subprocess.CompletedProcess:

@@ -108,6 +108,16 @@ def test_an_rx_queue_size_is_refused():
         CopyingVirtualBus(channel="copying-bounded", rx_queue_size=4)
 
 
+def test_a_channel_python_can_refuses_is_a_bridge_error_naming_the_bus(monkeypatch):
+    def refuse(**kwargs):
+        raise ValueError(f"channel {kwargs['channel']!r} could not be determined")  # as python-can documents
+
+    monkeypatch.setattr(can, "Bus", refuse)
+    link = BusLink(BusSpec("b", "slcan", "nowhere", 1_000_000, False, None))
+    with pytest.raises(BridgeError, match="bus b: cannot open slcan:nowhere: channel 'nowhere' could not be"):
+        link.connect()
+
+
 def test_a_failing_handler_is_logged_and_the_link_receives_on(caplog):
     link = BusLink(BusSpec("b", "virtual", "copying-link", 1_000_000, False, None))
     sender = can.Bus(interface="virtual", channel="copying-link")

@@ -122,6 +122,10 @@ def write_variant(tmp_path: Path, old: str, new: str) -> Path:
         ("timestep = 0.001", "timestep = 0.01", "contact.solref"),
         ('cone = "elliptic"', 'cone = "round"', "simulation.cone"),
         ("radius = 0.02 ", "radius = 0.2 ", "rollers.radius"),
+        ("wheel_count = 3", 'wheel_count = "three"', "base.wheel_count"),
+        ("center_z = 0.03", 'center_z = "low"', "chassis.center_z"),
+        ("lower = -2.0944, upper = 2.0944", "lower = [-2.0944], upper = 2.0944", "torso.waist.lower"),
+        ('braked_joints = ["wheel_1"', 'braked_joints = ["wheel_9"', "drives.braked_joints"),
     ],
 )
 def test_bad_parameters_name_the_value_and_range(tmp_path, old, new, key):
@@ -131,10 +135,21 @@ def test_bad_parameters_name_the_value_and_range(tmp_path, old, new, key):
     assert "expected" in str(info.value)
 
 
+def test_a_section_that_is_not_a_table_is_named(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text("sites = 5\n" + DEFAULT_PARAMETERS.read_text().replace("[sites]", "[unused]", 1))
+    with pytest.raises(ParameterError) as info:
+        load_parameters(path)
+    assert info.value.key == "sites" and "expected a table" in str(info.value)
+
+
 def test_unreadable_parameters_file(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[base\nwheel_count = ")
     with pytest.raises(ParameterError, match="readable TOML"):
+        load_parameters(bad)
+    bad.write_bytes("# Küche\n".encode("latin-1"))  # TOML is UTF-8
+    with pytest.raises(ParameterError, match=r"bad\.toml.*readable TOML"):
         load_parameters(bad)
 
 

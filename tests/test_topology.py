@@ -192,3 +192,7 @@ def test_a_missing_or_broken_file_names_the_path(tmp_path):
     broken.write_text("[topology\n")
     with pytest.raises(TopologyError, match=r"broken\.toml.*valid TOML"):
         load_topology(broken)
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes('[topology]\nname = "Dreamer Küche"\n'.encode("latin-1"))  # TOML is UTF-8
+    with pytest.raises(TopologyError, match=r"latin\.toml.*valid TOML"):
+        load_topology(latin)

@@ -22,6 +22,7 @@ from hw_bridge.recording import BusRecorder
 from hw_bridge.sim_world import SimWorld
 from hw_bridge.standin import StandIn, world_for
 from hw_bridge.topology import Topology, load_topology
+from workstation.errors import WorkstationError
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,7 @@ class LinkOptions:
 
     def __post_init__(self) -> None:
         if self.direct and self.record is not None:
-            raise ValueError(f"--record {self.record}: the direct path has no bus to record")
+            raise WorkstationError(f"--record {self.record}: the direct path has no bus to record (leave out --direct)")
 
     @cached_property
     def bus_topology(self) -> Topology:
@@ -63,7 +64,9 @@ def world_for_link(scene: str, period_s: float, options: LinkOptions = BRIDGE) -
         return SimWorld(scene, period_s)
     topo = options.bus_topology
     if abs(topo.period_s - period_s) > 1e-12:
-        raise ValueError(f"topology {topo.name}: control rate {topo.control_rate_hz} Hz, expected {1 / period_s:g} Hz")
+        raise WorkstationError(
+            f"topology {topo.name}: control rate {topo.control_rate_hz} Hz, expected {1 / period_s:g} Hz"
+        )
     return world_for(topo, scene)
 
 

@@ -333,7 +333,7 @@ class Session:
             if not simulated:
                 self.world = None
             link = self._stack.enter_context(open_link(self.world, options) if simulated else open_real(options))
-        except (BridgeError, models.ModelError, ValueError, OSError) as exc:
+        except (BridgeError, models.ModelError, WorkstationError, OSError) as exc:
             self._stack.close()
             self.link, self.options, self.core, self.loop, self.grip = None, None, None, None, None
             self.error = f"{label}: {exc}"
