@@ -49,7 +49,7 @@ def _bus_load(args: argparse.Namespace) -> int:
     from hw_bridge.bus_load import bus_loads, check_bus_load, format_bus_loads
     from hw_bridge.topology import load_topology
 
-    topology = load_topology(args.topology)  # a TopologyError is a ValueError: main reports it, exit 2
+    topology = load_topology(args.topology)  # a TopologyError (a BridgeError): main reports it, exit 2
     print(format_bus_loads(bus_loads(topology)))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -150,9 +150,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "drive" and not 0 < args.speed <= 1.0:
         parser.error(f"--speed {args.speed}: expected 0 < speed <= 1 m/s")
+    # The packages' error roots are what a user can cause and fix; anything else is a bug, and its traceback shows.
     try:
         return args.run(args)
-    except (models.ModelError, BridgeError, ControlError, WorkstationError, ValueError) as exc:
+    except (models.ModelError, BridgeError, ControlError, WorkstationError) as exc:
         print(f"workstation: {exc}", file=sys.stderr)
         return 2
 
