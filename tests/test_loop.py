@@ -63,9 +63,20 @@ def test_overrun_skips_missed_deadlines_without_a_burst():
 
 def test_unpaced_loop_runs_back_to_back():
     backend = RecordingBackend()
-    loop = ControlLoop(backend, SlowOnceCore(), 1e-3, paced=False)
-    stats = loop.run(ticks=5)
-    assert stats.missed == 0 and stats.realtime_factor > 0
+    loop = ControlLoop(backend, SlowOnceCore(), PERIOD, paced=False)
+    stats = loop.run(ticks=10)
+    assert stats.ticks == 10 and backend.writes == 10
+    gaps = np.diff(backend.reads)
+    assert gaps[2] > 2.5 * PERIOD, "the third tick's overrun"
+    # No tick waits for a deadline, before the overrun or after it: paced, the other 8 gaps would take 8 periods.
+    assert np.delete(gaps, 2).sum() < 2 * PERIOD, gaps
+    assert stats.missed == 0 and stats.miss_ratio == 0, "an overrun skips no deadline where there are none"
+    assert 2.5 * PERIOD < stats.wall_s < 10 * PERIOD
+    assert stats.realtime_factor == 10 * PERIOD / stats.wall_s
+    # A second run runs its own count of ticks; the statistics cover both runs.
+    again = loop.run(ticks=3)
+    assert again.ticks == 13 and backend.writes == 13
+    assert again.wall_s > stats.wall_s and again.realtime_factor == 13 * PERIOD / again.wall_s
 
 
 def test_loop_in_a_thread_stops_cleanly():
