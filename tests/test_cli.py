@@ -27,6 +27,14 @@ def test_drive_rejects_a_speed_out_of_range(capsys):
     assert "--speed 5.0: expected 0 < speed <= 1 m/s" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("seconds", ["-1", "0", "nan"])
+def test_simulate_rejects_a_duration_that_is_not_positive(capsys, seconds):
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", "--seconds", seconds])
+    assert info.value.code == 2
+    assert f"--seconds {float(seconds)}: expected a number of seconds > 0" in capsys.readouterr().err
+
+
 def test_console_script_entry_point_runs():
     done = subprocess.run(
         [sys.executable, "-m", "workstation.cli", "model"], capture_output=True, text=True, timeout=120, check=False

@@ -150,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "drive" and not 0 < args.speed <= 1.0:
         parser.error(f"--speed {args.speed}: expected 0 < speed <= 1 m/s")
+    if args.command == "simulate" and args.seconds is not None and not args.seconds > 0:  # NaN too
+        parser.error(f"--seconds {args.seconds}: expected a number of seconds > 0")
     # The packages' error roots are what a user can cause and fix; anything else is a bug, and its traceback shows.
     try:
         return args.run(args)
