@@ -158,6 +158,13 @@ def _nonneg(table: dict, key: str, where: str) -> float:
     return float(value)
 
 
+def _count(table: dict, key: str, where: str, least: int) -> int:
+    value = _get(table, key, where)
+    if not isinstance(value, int) or isinstance(value, bool) or value < least:
+        raise ParameterError(f"{where}.{key}", value, f"a whole number >= {least}")
+    return value
+
+
 def _vector(table: dict, key: str, where: str, n: int) -> tuple[float, ...]:
     value = _get(table, key, where)
     if (
@@ -267,8 +274,8 @@ def load_parameters(path: Path | str = DEFAULT_PARAMETERS) -> Parameters:
 
     r = _table(raw, "rollers", "")
     rollers = Rollers(
-        per_row=int(_positive(r, "per_row", "rollers")),
-        rows=int(_positive(r, "rows", "rollers")),
+        per_row=_count(r, "per_row", "rollers", 1),
+        rows=_count(r, "rows", "rollers", 1),
         radius=_positive(r, "radius", "rollers"),
         row_offset=_nonneg(r, "row_offset", "rollers"),
         mass=_positive(r, "mass", "rollers"),
@@ -307,7 +314,7 @@ def load_parameters(path: Path | str = DEFAULT_PARAMETERS) -> Parameters:
     cone = str(_get(s, "cone", "simulation"))
     if cone not in ("pyramidal", "elliptic"):
         raise ParameterError("simulation.cone", cone, "pyramidal or elliptic")
-    noslip = int(_nonneg(s, "noslip_iterations", "simulation"))
+    noslip = _count(s, "noslip_iterations", "simulation", 0)
     for key, ref in (("solref", contact.solref), ("wire_solref", contact.wire_solref)):
         # MuJoCo needs a time constant of at least two steps to stay stable.
         if ref[0] < 2 * timestep:

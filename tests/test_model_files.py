@@ -126,6 +126,8 @@ def write_variant(tmp_path: Path, old: str, new: str) -> Path:
         ("center_z = 0.03", 'center_z = "low"', "chassis.center_z"),
         ("lower = -2.0944, upper = 2.0944", "lower = [-2.0944], upper = 2.0944", "torso.waist.lower"),
         ('braked_joints = ["wheel_1"', 'braked_joints = ["wheel_9"', "drives.braked_joints"),
+        ("per_row = 6", "per_row = 6.5", "rollers.per_row"),
+        ("noslip_iterations = 5", "noslip_iterations = -1", "simulation.noslip_iterations"),
     ],
 )
 def test_bad_parameters_name_the_value_and_range(tmp_path, old, new, key):
