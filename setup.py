@@ -15,6 +15,7 @@ from setuptools import Extension, setup
 
 
 def cmeel_include(dist: str) -> str:
+    """The include folder of the installed cmeel wheel `dist`."""
     return str(distribution(dist).locate_file("cmeel.prefix/include"))
 
 
@@ -32,6 +33,7 @@ EIGEN = cmeel_include("cmeel-eigen") + "/eigen3"
 
 
 def extension(name: str, include_dirs: list[str], **options) -> Extension:
+    """The Extension control_core.`name` from control_core/`name`.cpp, C++17 with FLAGS."""
     return Extension(
         f"control_core.{name}",
         sources=[f"control_core/{name}.cpp"],

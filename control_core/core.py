@@ -199,6 +199,13 @@ class TickReport(NamedTuple):
 
 
 class ControlCore:
+    """The control of one robot at the tick rate: the operator's Intent and the bus feedback in, drive commands out,
+    with the enable sequence, glides, crossfades and fault holds the module describes.
+
+    cm: the controller model; dt: the tick period, s; intents: where the operator's Intent is read each tick;
+    start_position: the base origin (3,) at the first tick, world, m (the odometry's start).
+    """
+
     def __init__(self, cm: ControllerModel, dt: float, intents: IntentBox, start_position: np.ndarray) -> None:
         self.cm = cm
         self.dt = dt
@@ -489,6 +496,7 @@ class ControlCore:
 
     # -- the tick ---------------------------------------------------------------
     def tick(self, fb: BusFeedback) -> tuple[DriveCommand, TickReport]:
+        """One tick: estimate(fb), then control(fb, that estimate)."""
         return self.control(fb, self.estimate(fb))
 
     def estimate(self, fb: BusFeedback) -> EstimatedState:

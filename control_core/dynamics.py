@@ -141,6 +141,7 @@ class RobotDynamics:
         return a / rho, b / rho
 
     def base_position(self) -> np.ndarray:
+        """World position (3,) of the base origin, m."""
         return self._position
 
     def _frame(self, frame: int) -> tuple:
@@ -151,6 +152,7 @@ class RobotDynamics:
         return terms
 
     def frame_position(self, frame: int) -> np.ndarray:
+        """World position (3,) of a tracked frame's origin, m (ControlError for an untracked frame)."""
         return self._frame(frame)[0]
 
     def frame_jacobian(self, frame: int) -> np.ndarray:
@@ -159,6 +161,7 @@ class RobotDynamics:
         return self._frame(frame)[2]
 
     def com(self) -> np.ndarray:
+        """The whole-robot COM (3,), world, m (valid after update_positions too)."""
         return self._com
 
     def com_jacobian(self) -> np.ndarray:
@@ -166,6 +169,7 @@ class RobotDynamics:
         return self._com_jacobian
 
     def com_velocity(self) -> np.ndarray:
+        """The COM's velocity (3,) m/s, world axes (stale after update_positions)."""
         return self._com_velocity
 
     def frame_velocity(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
@@ -179,4 +183,5 @@ class RobotDynamics:
         return self._frame(frame)[4]
 
     def com_drift(self) -> np.ndarray:
+        """The COM's acceleration (3,) m/s^2 at zero joint acceleration, world axes (stale after update_positions)."""
         return self._com_drift

@@ -51,6 +51,13 @@ class EstimatedState(NamedTuple):
 
 
 class StateEstimator:
+    """The controller model's state each tick from the bus feedback alone: IMU attitude and yaw rate, encoders, the
+    constraint-consistent velocity and the odometry the module describes.
+
+    constraints: the tick's ConstrainedDynamics (and its RobotDynamics), which update() fills; dt: the tick period, s;
+    start_position: the base origin (3,) at the first update, world, m.
+    """
+
     def __init__(self, constraints: ConstrainedDynamics, dt: float, start_position: np.ndarray) -> None:
         self.cons = constraints
         self.dyn: RobotDynamics = constraints.dyn
@@ -71,6 +78,8 @@ class StateEstimator:
         self.qdot_act = np.zeros(len(cm.actuated_joints))
 
     def update(self, fb: BusFeedback) -> EstimatedState:
+        """The state of this feedback, q (20,) a copy and v (19,); fills the shared RobotDynamics and
+        ConstrainedDynamics at it and advances the odometry by one dt."""
         q = self._q
         # The base's pose in floats: at three and four entries numpy's calls cost more than the arithmetic.
         w, x, y, z = fb.imu_quat.tolist()

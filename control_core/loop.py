@@ -62,14 +62,22 @@ class LoopStats:
 
     @property
     def miss_ratio(self) -> float:
+        """The fraction of deadlines missed: skipped over run plus skipped."""
         return self.missed / max(self.ticks + self.missed, 1)
 
     @property
     def realtime_factor(self) -> float:
+        """Control time run (ticks times the period) over wall time; inf before any wall time."""
         return self.ticks * self.period_s / self.wall_s if self.wall_s > 0 else float("inf")
 
 
 class ControlLoop:
+    """Runs a ControlCore on a Backend at fixed deadlines: read, estimate, control, write, each phase timed.
+
+    period_s: the deadline spacing, s, in (0, 0.1]; paced: False runs the ticks back to back; on_tick: called with each
+    tick's report, on the loop's thread; history: how many ticks' phase durations the ring keeps.
+    """
+
     def __init__(
         self,
         backend: Backend,
@@ -94,6 +102,8 @@ class ControlLoop:
         self.scheduling = "normal (SCHED_OTHER)"  # the loop thread's scheduling, as start() got it
 
     def tick(self) -> TickReport:
+        """One tick, unpaced: feedback read, estimated and controlled, the command written, each phase timed; the tick's
+        report (on_tick gets it too)."""
         t0 = time.perf_counter()
         fb = self.backend.read()
         t1 = time.perf_counter()
@@ -168,12 +178,15 @@ class ControlLoop:
         return self._durations[index, 1] + self._durations[index, 2]
 
     def stop(self) -> None:
+        """End run() after its current tick; a background thread's run is waited for (up to 5 s)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
 
     def stats(self) -> LoopStats:
+        """The statistics so far: ticks, missed deadlines, wall time, and each phase's timing over the ticks the ring
+        holds."""
         n = min(self.ticks, len(self._durations))
         d = self._durations[:n] if n else np.zeros((1, len(PHASES)))
         phases = {

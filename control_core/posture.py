@@ -38,6 +38,9 @@ from control_core.errors import ConfigError
 
 
 class PostureMode(enum.Enum):
+    """The posture level's law: SELF_MOTION (the Lyapunov-stable law of eqs. 30-44) or NAIVE (eq. 29, xddot_p = Phi X,
+    for the paper's comparison)."""
+
     SELF_MOTION = "self_motion"
     NAIVE = "naive"
 

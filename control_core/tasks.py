@@ -161,15 +161,19 @@ class ComTask(Task):
         self.tilt_rate = np.zeros(2)
 
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
+        """The PD acceleration (2,), with the terrain's tilt rate added to xdot through the base's roll and pitch
+        columns of J (the COM motion the model's contacts cannot see)."""
         (j03, j04), (j13, j14) = state.jacobian[:, 3:5].tolist()  # the base's roll and pitch columns
         t0, t1 = self.tilt_rate.tolist()
         r0, r1 = xdot.tolist()
         return self._pd(state.x.tolist(), [r0 + j03 * t0 + j04 * t1, r1 + j13 * t0 + j14 * t1])
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
+        """x (2,) m, J (2, nv) and drift (2,), compiled."""
         return TaskState(*dyn.task_state(_dynamics.TASK_COM, self.dim))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        """x (2,) m from the placements alone (valid after update_positions)."""
         d0, d1 = (dyn.com() - dyn.frame_position(dyn.cm.support_frame))[:2].tolist()
         h0, h1 = dyn.heading_direction()
         return np.array([h0 * d0 + h1 * d1, h0 * d1 - h1 * d0])
@@ -182,9 +186,11 @@ class HandWorldTask(Task):
     max_error, singular_threshold = 0.1, 0.02
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
+        """x (3,) m, J (3, nv) and drift (3,), compiled."""
         return TaskState(*dyn.task_state(_dynamics.TASK_HAND_WORLD, self.dim))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        """The hand point (3,), world, m; a new array."""
         return dyn.frame_position(dyn.cm.hand_frame).copy()
 
 
@@ -203,9 +209,11 @@ class HandGuideTask(Task):
     max_error, singular_threshold = 0.1, 0.02
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
+        """x (3,) m, J (3, nv) and drift (3,), compiled."""
         return TaskState(*dyn.task_state(_dynamics.TASK_HAND_GUIDE, self.dim))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        """The hand point relative to the base (3,), base axes, m; a new array."""
         return dyn.base_rotation().T @ (dyn.frame_position(dyn.cm.hand_frame) - dyn.base_position())
 
 
@@ -231,6 +239,8 @@ class PostureTask(Task):
         self._drift = np.zeros(self.dim)
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
+        """x (9,) rad read from q; J (9, nv) the constant selection of the joints' velocity columns, drift zero (the
+        arrays are the task's own, shared between calls)."""
         return TaskState(dyn.q[self._q_index], self._jacobian, self._drift)
 
 
@@ -259,15 +269,19 @@ class BaseTask(Task):
         self.yields = np.array([True, True, not hold])
 
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
+        """Desired acceleration (3,): the translation's PD on `gains` (m/s^2), the heading's on `heading_gains`
+        (rad/s^2, the error taken the short way round); the errors unclipped."""
         ex, ey, epsi = (state.x - self.goal).tolist()
         vx, vy, vpsi = (xdot - self.goal_velocity).tolist()
         g = self.gains
         return np.array([-g.kp * ex - g.kv * vx, -g.kp * ey - g.kv * vy, _heading_pd(epsi, vpsi, self.heading_gains)])
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
+        """x (3,) m, m, rad, J (3, nv) and drift (3,), compiled."""
         return TaskState(*dyn.task_state(_dynamics.TASK_BASE, self.dim))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        """(x, y, psi) (3,) m, m, rad from the placements alone."""
         px, py, _ = dyn.base_position().tolist()
         return np.array((px, py, _heading_angle(dyn)))
 
@@ -286,13 +300,16 @@ class HeadingTask(Task):
     singular_threshold = 1e-4
 
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
+        """The heading's PD acceleration (1,) rad/s^2, the error taken the short way round."""
         error, rate = float(state.x[0] - self.goal[0]), float(xdot[0] - self.goal_velocity[0])
         return np.array((_heading_pd(error, rate, self.gains),))
 
     def evaluate(self, dyn: RobotDynamics) -> TaskState:
+        """x (1,) rad, J (1, nv) and drift (1,), compiled."""
         return TaskState(*dyn.task_state(_dynamics.TASK_HEADING, self.dim))
 
     def coordinate(self, dyn: RobotDynamics) -> np.ndarray:
+        """psi (1,) rad from the placements alone."""
         return np.array((_heading_angle(dyn),))
 
 

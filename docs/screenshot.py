@@ -20,6 +20,7 @@ ACTIVE = list(Stage).index(Stage.ACTIVE)
 
 
 def main() -> None:
+    """Take the screenshot: serve, drive the UI in chromium as the module says, save the page to --out."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path(__file__).with_name("ui.png"))
     args = parser.parse_args()

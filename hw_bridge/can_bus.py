@@ -64,15 +64,18 @@ class TrafficCounter(can.Listener):
         self._lock = threading.Lock()
 
     def on_message_received(self, msg: can.Message) -> None:
+        """Count a received frame; unknown if no handler expects its COB-ID, or it is a remote or extended frame."""
         self.received += 1  # one notifier thread per bus writes its own link's counter
         if msg.arbitration_id not in self.expected or msg.is_remote_frame or msg.is_extended_id:
             self.unknown += 1
 
     def count_malformed(self) -> None:
+        """Count a frame a handler rejected as malformed (from any handler's thread: locked)."""
         with self._lock:
             self.malformed += 1
 
     def stats(self) -> TrafficStats:
+        """The counts so far."""
         return TrafficStats(self.received, self.unknown, self.malformed)
 
 
@@ -102,6 +105,8 @@ class CopyingVirtualBus(VirtualBus):
             self.queue = self.channel[index] = queue.SimpleQueue()
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next frame, waiting up to timeout s (None: forever); None if none came. With filters set, VirtualBus's
+        own recv."""
         if self._filters is not None:
             return super().recv(timeout)
         self._check_if_open()
@@ -111,6 +116,8 @@ class CopyingVirtualBus(VirtualBus):
             return None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Put a field-wise copy of msg on every other bus's queue of the channel (and on this bus's own with
+        receive_own_messages); can.CanOperationError if a queue refuses it."""
         self._check_if_open()
         timestamp = msg.timestamp if self.preserve_timestamps else time.time()
         data = bytes(msg.data)  # each Message below makes its own bytearray of it
@@ -156,6 +163,9 @@ class BusLink:
         self.bus: can.BusABC | None = None
 
     def connect(self) -> None:
+        """Open the bus (a CopyingVirtualBus for the virtual interface, can.Bus otherwise) and connect the Network to
+        it, notifier started; BridgeError if it cannot be opened (for SocketCAN, with the reason socketcan_unavailable
+        finds)."""
         kwargs: dict = {"interface": self.spec.interface, "channel": self.spec.channel}
         if self.spec.interface != "virtual":  # a virtual bus has no bit timing
             kwargs["bitrate"] = self.spec.bitrate
@@ -178,6 +188,7 @@ class BusLink:
         self.network.connect()
 
     def disconnect(self) -> None:
+        """Disconnect the Network, which shuts the bus down; nothing if not connected."""
         if self.bus is not None:
             self.network.disconnect()
             self.bus = None

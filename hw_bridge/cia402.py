@@ -180,6 +180,7 @@ class DriveStateMachine:
 
     @property
     def state(self) -> State:
+        """The current CiA 402 state."""
         return self._state
 
     @property

@@ -14,14 +14,18 @@ from hw_bridge.sim_world import SimWorld
 
 
 class DirectBackend(Backend):
+    """The Backend on a SimWorld in-process: write() steps the physics one control period, read() gives its feedback."""
+
     def __init__(self, world: SimWorld) -> None:
         self.world = world
         self._feedback = world.feedback()
 
     def read(self) -> BusFeedback:
+        """The feedback sampled after the last write()'s step (at construction, before any)."""
         return self._feedback
 
     def write(self, command: DriveCommand) -> None:
+        """Apply the enables and torques, step the physics one control period and sample the feedback."""
         self.world.set_enabled(command.enable)
         self.world.step(command.torque)
         self._feedback = self.world.feedback()

@@ -47,6 +47,8 @@ class SimulatedDrive(SimulatedNode):
         self.reset()
 
     def reset(self) -> None:
+        """The drive's own power-on state: Switch on disabled, cyclic synchronous torque, no heartbeat watched, quick
+        stop on its loss, no fault, motor data at the EDS defaults, and RPDO1 unmapped."""
         self.machine = DriveStateMachine()
         self.machine.tick(stopped=True)  # initialisation completes at power-on: Switch on disabled
         self.mode = CYCLIC_SYNCHRONOUS_TORQUE
@@ -64,11 +66,14 @@ class SimulatedDrive(SimulatedNode):
             self.rpdo.cob_id = 0
 
     def power_on(self) -> None:
+        """SimulatedNode's power-on, then RPDO1's mapping loaded and its COB-ID subscribed."""
         super().power_on()
         self._load_pdo(self.rpdo, *_RPDO1, DRIVE_RX_OBJECTS)
         self.link.subscribe(self.rpdo.cob_id, self._on_rpdo)
 
     def on_nmt_state(self) -> None:
+        """Leaving Operational while in Operation enabled aborts the connection (per 0x6007): no PDO can command the
+        drive any longer."""
         if not self.operational and self.machine.state is State.OPERATION_ENABLED:
             self._abort_connection()  # out of Operational no PDO can command the drive
 
@@ -171,6 +176,8 @@ class SimulatedDrive(SimulatedNode):
 
     # -- safety -----------------------------------------------------------------------------------
     def heard_master(self, now_s: float) -> None:
+        """The master's heartbeat came in at now_s (monotonic, s): the consumer's silence starts over, and a lost master
+        counts as back."""
         self._master_heard_s = now_s
         self.master_lost = False
 

@@ -21,6 +21,8 @@ _FIELDS = tuple(IMU_TX_OBJECTS)  # (index, subindex) of every field, in IMU_LSB 
 
 
 class SimulatedImu(SimulatedNode):
+    """The IMU node `node_id` on `link`: three synchronous TPDOs (quaternion, angular rate, acceleration)."""
+
     def __init__(self, node_id: int, link: BusLink) -> None:
         tx = ((0x1800, 0x1A00), (0x1801, 0x1A01), (0x1802, 0x1A02))
         super().__init__(node_id, IMU_EDS, link, tx, IMU_TX_OBJECTS)

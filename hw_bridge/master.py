@@ -87,6 +87,7 @@ class Group(enum.Enum):
 
     @property
     def joints(self) -> slice:
+        """The group's drives, a slice of the actuated joints (ACTUATED_JOINTS order)."""
         return _GROUP_JOINTS[self]
 
 
@@ -314,6 +315,7 @@ class CanMaster(Backend):
         return self._faults.copy()
 
     def stats(self) -> MasterStats:
+        """The counters so far: cycles, incomplete cycles, recent latencies, latched faults, traffic and EMCYs."""
         return MasterStats(
             self.cycles,
             self.incomplete,
@@ -325,6 +327,7 @@ class CanMaster(Backend):
 
     # -- the Backend ------------------------------------------------------------------------------
     def read(self) -> BusFeedback:
+        """The feedback of the last cycle (start() runs the first); BridgeError before start()."""
         if self._feedback is None:
             raise BridgeError("no feedback yet: start() the master first")
         return self._feedback

@@ -19,6 +19,7 @@ class RecentValues:
         self.count = 0
 
     def record(self, value: float) -> None:
+        """Store one value, over the oldest once `capacity` are kept."""
         self._ring[self.count % len(self._ring)] = value
         self.count += 1
 

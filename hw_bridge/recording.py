@@ -29,6 +29,9 @@ class BusRecorder:
         self._logger: can.Listener | None = None
 
     def start(self) -> BusRecorder:
+        """Open the log file, then a Bus on each of the topology's channels, and log every frame from here on; returns
+        self. RecordingError if the file cannot be written, BridgeError if a bus cannot be opened (nothing is left
+        open)."""
         # The file first: a path that cannot be written (or a suffix python-can has no writer for) is
         # refused before any bus is opened.
         try:
@@ -51,6 +54,7 @@ class BusRecorder:
         return self
 
     def stop(self) -> None:
+        """Log what the buses still hold, close the log file and the buses; nothing if not started."""
         if self._notifier is not None:
             # The Notifier's readers stop where they are; what they had not taken yet is the traffic's
             # tail (seen: 389 of a burst of 3000 frames), logged here after them, in each bus's order.

@@ -52,6 +52,7 @@ class Pdo:
         self.addresses: tuple[Address, ...] = ()
 
     def set_mapping(self, mapping: PdoMapping | None) -> None:
+        """Compile a mapping into the PDO's codec and addresses (None: unmapped)."""
         self.codec = PdoCodec(mapping) if mapping else None
         self.addresses = tuple((e.index, e.subindex) for e in mapping.entries) if mapping else ()
 
@@ -101,10 +102,12 @@ class SimulatedNode:
 
     @property
     def operational(self) -> bool:
+        """The node is in NMT Operational."""
         return self.node.nmt.state == "OPERATIONAL"
 
     @property
     def stopped(self) -> bool:
+        """The node is in NMT Stopped (it answers NMT only and sends its heartbeat)."""
         return self.node.nmt.state == "STOPPED"
 
     def power_on(self) -> None:

@@ -144,9 +144,11 @@ class SimWorld:
         self.data.xfrc_applied[body, 3:] = torque
 
     def hand_position(self) -> np.ndarray:
+        """Ground-truth position (3,) of the hand site, world, m."""
         return self.data.site_xpos[self.hand_site].copy()
 
     def hand_velocity(self) -> np.ndarray:
+        """Ground-truth linear velocity (3,) of the hand site, world axes, m/s."""
         vel = np.zeros(6)
         mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self.hand_site, vel, 0)
         return vel[3:]

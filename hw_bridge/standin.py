@@ -132,6 +132,7 @@ class StandIn:
         return self
 
     def stop(self) -> None:
+        """Stop serving, wait for the serving thread and disconnect the buses."""
         self._stop.set()
         if self._server is not None:
             self._server.join()
@@ -146,9 +147,11 @@ class StandIn:
         self.stop()
 
     def drive(self, joint: str) -> SimulatedDrive:
+        """The simulated drive of a joint (TopologyError for a name not in ACTUATED_JOINTS)."""
         return self.drives[self.topology.joint_index(joint)]
 
     def stats(self) -> StandInStats:
+        """The counters so far: cycles stepped, traffic over all buses, and recent cycle durations."""
         traffic = TrafficStats.total(link.counter.stats() for link in self.links.values())
         return StandInStats(self.cycles, traffic.received, traffic.unknown, traffic.malformed, self._cycle_s.values())
 

@@ -217,6 +217,7 @@ class Topology:
         return 1.0 / self.control_rate_hz
 
     def bus(self, name: str) -> BusSpec:
+        """The bus of that name; TopologyError if there is none."""
         for b in self.buses:
             if b.name == name:
                 return b
@@ -233,6 +234,7 @@ class Topology:
         return ACTUATED_JOINTS.index(name)
 
     def joint(self, name: str) -> JointSpec:
+        """The JointSpec of an actuated joint; TopologyError for a name not in ACTUATED_JOINTS."""
         return self.joints[self.joint_index(name)]
 
 
@@ -314,6 +316,7 @@ def topology_from_dict(raw: dict) -> Topology:
 
 
 def preset_path(name: str) -> Path:
+    """The TOML file of a preset topology; TopologyError for a name not in PRESETS."""
     _require(name in PRESETS, "topology", name, f"one of the presets {', '.join(PRESETS)}")
     return PRESET_DIR / f"{name}.toml"
 

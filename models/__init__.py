@@ -26,6 +26,7 @@ def robot_path(variant: str = "rollers") -> Path:
 
 
 def terrain(name: str) -> Terrain:
+    """The Terrain of scene `name` (one of SCENE_NAMES; UnknownSceneError otherwise)."""
     if name not in TERRAINS:
         raise UnknownSceneError(name, SCENE_NAMES)
     return TERRAINS[name]

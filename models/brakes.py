@@ -40,6 +40,7 @@ class DriveBrakes:
         self._enabled = dict.fromkeys(ACTUATED_JOINTS, True)
 
     def enabled(self, joint: str) -> bool:
+        """Whether the drive of `joint` is enabled (KeyError for a joint with no drive)."""
         return self._enabled[joint]
 
     def set_enabled(self, data: mujoco.MjData, joint: str, enabled: bool) -> None:
@@ -58,5 +59,6 @@ class DriveBrakes:
         self._enabled[joint] = enabled
 
     def set_all(self, data: mujoco.MjData, enabled: bool, joints: tuple[str, ...] = ACTUATED_JOINTS) -> None:
+        """Enable or disable every drive of `joints` (all of them by default), as set_enabled does."""
         for joint in joints:
             self.set_enabled(data, joint, enabled)

@@ -25,6 +25,7 @@ def generated_files(parameters: Path = DEFAULT_PARAMETERS) -> dict[str, str]:
 
 
 def main() -> int:
+    """Write every generated file into models/mjcf/; exit status 0."""
     MJCF_DIR.mkdir(exist_ok=True)
     for name, text in generated_files().items():
         (MJCF_DIR / name).write_text(text)

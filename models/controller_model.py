@@ -63,9 +63,11 @@ class ControllerModel:
     source: Path
 
     def v_index(self, joint: str) -> int:
+        """The first index of a joint in v (nv,)."""
         return int(self.model.idx_vs[self.model.getJointId(joint)])
 
     def q_index(self, joint: str) -> int:
+        """The first index of a joint in q (nq,)."""
         return int(self.model.idx_qs[self.model.getJointId(joint)])
 
     def neutral(self) -> np.ndarray:

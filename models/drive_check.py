@@ -48,6 +48,7 @@ class DriveResult:
 
     @property
     def realtime_factor(self) -> float:
+        """Simulated time over wall time."""
         return self.sim_time_s / self.wall_time_s
 
 

@@ -80,4 +80,5 @@ class JointServo:
         return np.minimum(np.maximum(tau, -self._limit), self._limit)
 
     def apply(self, data: mujoco.MjData) -> None:
+        """Write this step's torques (torques()) to the actuators' controls."""
         data.ctrl[self._actuator] = self.torques(data)

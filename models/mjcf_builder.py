@@ -82,6 +82,7 @@ class RollerLayout:
 
 
 def wheel_layouts(p: Parameters) -> tuple[WheelLayout, ...]:
+    """Each wheel's centre and radial axle (3,) m in the base frame, and its body frame, from p.base.wheel_angles."""
     out = []
     for a in p.base.wheel_angles:
         axle = np.array([math.cos(a), math.sin(a), 0.0])
@@ -338,5 +339,6 @@ def _add_home_key(root: ET.Element) -> None:
 
 
 def to_text(root: ET.Element) -> str:
+    """The MJCF text of an element tree, indented two spaces, with a final newline (indents `root` in place)."""
     ET.indent(root, space="  ")
     return ET.tostring(root, encoding="unicode") + "\n"

@@ -75,6 +75,10 @@ class Base:
 
 @dataclass(frozen=True)
 class Rollers:
+    """The passive rollers of one wheel: `rows` rows of `per_row` capsules of `radius`, each row `row_offset` from the
+    wheel's mid-plane along the axle; mass, bearing damping and armature per roller; hub_radius: the hub's visual
+    radius, whose disc gives the hub's inertia."""
+
     per_row: int
     rows: int
     radius: float  # m
@@ -87,6 +91,9 @@ class Rollers:
 
 @dataclass(frozen=True)
 class Drives:
+    """What a disabled drive does: the joints that hold on brakes, the arm's dynamic-braking damping, and the wheels'
+    viscous losses (always present)."""
+
     braked_joints: tuple[str, ...]
     arm_dynamic_braking_damping: float  # N m s/rad
     wheel_viscous_damping: float  # N m s/rad
@@ -94,6 +101,9 @@ class Drives:
 
 @dataclass(frozen=True)
 class Contact:
+    """Contact and equality softness: the rollers' sliding friction and MuJoCo solrefs (time constant s, damping ratio)
+    of the floor contacts, the hip-thorax wire and a locked brake."""
+
     friction: float
     solref: tuple[float, float]  # (s, -)
     wire_solref: tuple[float, float]

@@ -7,4 +7,5 @@ ROBOT_FILES = {"rollers": "dreamer.xml", "rigid": "dreamer_rigid.xml"}
 
 
 def scene_file(name: str) -> str:
+    """The MJCF file name of scene `name` in MJCF_DIR."""
     return f"scene_{name}.xml"

@@ -30,6 +30,7 @@ class ActuatedAddresses(NamedTuple):
 
 
 def actuated_addresses(model: mujoco.MjModel) -> ActuatedAddresses:
+    """Where the 12 actuated joints, and their actuators of the same names, live in `model`."""
     joints = [model.joint(j) for j in ACTUATED_JOINTS]
     return ActuatedAddresses(
         np.array([model.jnt_qposadr[j.id] for j in joints]),

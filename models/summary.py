@@ -13,6 +13,8 @@ from models.joints import ACTUATED_JOINTS, ARM_JOINTS, WHEEL_JOINTS
 
 @dataclass(frozen=True)
 class JointRow:
+    """One joint of the summary: its range (rad, None if unlimited) and drive torque limit (N m)."""
+
     name: str
     lower: float | None  # rad, None if unlimited
     upper: float | None
@@ -22,6 +24,8 @@ class JointRow:
 
 @dataclass(frozen=True)
 class ModelSummary:
+    """The model in numbers: mass by part, the joints, each model's (nq, nv), and each scene's MJCF path."""
+
     part_masses: dict[str, float]  # kg
     total_mass: float  # kg
     joints: tuple[JointRow, ...]
@@ -44,6 +48,8 @@ def _part(body_name: str) -> str:
 
 
 def model_summary() -> ModelSummary:
+    """The summary of the generated models: masses and joints of the roller (simulation) MJCF, sizes of it, of the
+    rigid-wheel MJCF and of the controller's Pinocchio model."""
     sim = mujoco.MjModel.from_xml_path(str(models.robot_path("rollers")))
     rigid = mujoco.MjModel.from_xml_path(str(models.robot_path("rigid")))
     controller = build_controller_model().model
@@ -81,6 +87,7 @@ def model_summary() -> ModelSummary:
 
 
 def format_summary(s: ModelSummary) -> str:
+    """The summary as printable text."""
     lines = ["Dreamer model", "", "Mass by part (kg):"]
     lines += [f"  {part:<26}{mass:8.3f}" for part, mass in s.part_masses.items()]
     lines += [f"  {'total':<26}{s.total_mass:8.3f}", "", "Joints (rad, N m):"]

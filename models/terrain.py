@@ -39,6 +39,7 @@ class Terrain:
 
     @property
     def has_ramp(self) -> bool:
+        """The scene has a ramp and a platform (slope > 0)."""
         return self.slope > 0
 
     @property
@@ -48,6 +49,7 @@ class Terrain:
 
     @property
     def platform_height(self) -> float:
+        """m, the platform's top above the floor."""
         return self.ramp_length * math.sin(self.slope)
 
     @cached_property

@@ -260,6 +260,7 @@ class Served:
     status: StatusBox
 
     def read(self) -> Snapshot:
+        """The status snapshot the server published last (an AssertionError if none yet)."""
         snapshot = self.status.read()
         assert snapshot is not None, "no status published"
         return snapshot

@@ -99,6 +99,8 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line's parser: the subcommands serve, model, drive, scenario, simulate and bus-load, each with its
+    handler as `run`."""
     parser = argparse.ArgumentParser(prog="workstation", description="Dreamer teleoperation workstation")
     sub = parser.add_subparsers(dest="command", required=True)
     serve = sub.add_parser("serve", help="the operator's web UI on the simulated (or real) robot, until Ctrl-C")
@@ -146,6 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The `workstation` command on argv (None: sys.argv[1:]): the subcommand's exit status, or 2 with the message on
+    stderr for an error of one of the packages' roots (argparse exits 2 on a bad argument)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "drive" and not 0 < args.speed <= 1.0:

@@ -58,4 +58,5 @@ class GuidePath:
         return after, (after - before) / dt
 
     def point(self) -> np.ndarray:
+        """The grip point (3,) m, world: at x, `clearance` above the ground `lead` behind it."""
         return np.array([self.x, self.start[1], self.terrain.height(self.x - self.lead) + self.clearance])

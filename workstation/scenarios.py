@@ -48,6 +48,8 @@ class ScenarioError(WorkstationError, ValueError):
 
 @dataclass
 class Phase:
+    """A named stretch of a run, in simulation time s: start_s, and end_s (NaN while it lasts)."""
+
     name: str
     start_s: float
     end_s: float = math.nan
@@ -135,12 +137,15 @@ class ScenarioRun:
         return (float(self.world.data.time) - self._start_time) / (time.perf_counter() - self._wall_start)
 
     def phase(self, name: str) -> None:
+        """Start the phase `name` at the simulation's time; the one before ends there."""
         t = self.world.data.time
         if self.phases:
             self.phases[-1].end_s = t
         self.phases.append(Phase(name, t))
 
     def truth_com_error(self) -> np.ndarray:
+        """The COM task's coordinate (2,) m at MuJoCo's ground-truth state: the COM's horizontal offset from the support
+        centre, heading axes (its goal is zero)."""
         d = self.world.data
         self._truth.update_positions(self._map.q_to_pin(d.qpos))
         return self._truth_com.coordinate(self._truth)
@@ -283,11 +288,13 @@ def slope_guide(speed: float, link: LinkOptions = BRIDGE, start_x: float = 0.0) 
 
 
 def slope_goal(speed: float, link: LinkOptions = BRIDGE, start_x: float = 0.0) -> ScenarioRun:
+    """The slope experiment with a dragged hand goal, headless on slope8; start_x: m, the base's start along world x."""
     with ScenarioRun.headless("slope8", start_x, link) as run:
         return run.play(slope_goal_script(run, speed))
 
 
 def stand(scene: str, start_x: float, seconds: float = 20.0, link: LinkOptions = BRIDGE) -> ScenarioRun:
+    """Stand on `scene` with both groups enabled for `seconds` after settling, headless; start_x: m, along world x."""
     with ScenarioRun.headless(scene, start_x, link) as run:
         return run.play(stand_script(run, seconds))
 
@@ -302,6 +309,9 @@ def _phase_mask(t: np.ndarray, phases: list[Phase], names: tuple[str, ...]) -> n
 
 
 def metrics(run: ScenarioRun, name: str) -> dict:
+    """The run's metrics for metrics.json: COM, hand and posture errors, base travel, speed and drift, wheel loads,
+    slip, tilt, heading and loop timing (the errors over the led phases, or the stand phase where none was led); for
+    slope-goal the hand goal's error at the phase ends, and over the bridge its incomplete cycles, EMCYs and faults."""
     a = run.rec.arrays()
     t = a["time"]
     phases = run.phases
@@ -374,6 +384,7 @@ def heading_change_max_deg(qpos: np.ndarray) -> float:
 
 
 def write_outputs(run: ScenarioRun, m: dict, out: Path) -> None:
+    """metrics.json (strict JSON), trajectory.npz (the recorded rows) and report.png into `out`."""
     out.mkdir(parents=True, exist_ok=True)
     # Strict JSON (a browser's JSON.parse refuses NaN): a non-finite metric is an error here, not a bad file.
     (out / "metrics.json").write_text(json.dumps(m, indent=2, allow_nan=False) + "\n")
