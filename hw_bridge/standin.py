@@ -10,9 +10,13 @@ Every bus is served on its own terms, as if its drives were alone on it: SDO,
 NMT, heartbeat and EMCY frames are served as they arrive, on every bus, whether
 or not any master clocks; a cycle frame (a SYNC, a drive's RPDO) that arrives
 after its bus's SYNC waits for the next cycle. The cycle steps once every
-clocked bus has its SYNC; a bus whose SYNC is still awaited SYNC_LOST_S after
-another bus's is unclocked, and the cycles go on without it until it carries a
-SYNC again (hw_bridge/PROTOCOL.md says what its drives do meanwhile).
+clocked bus has its SYNC. A bus whose SYNC is still awaited when another bus
+carries its next one (the master has gone on to the next cycle without it), or
+SYNC_LOST_S after another bus's, is unclocked, and the cycles go on without it
+until it carries a SYNC again (hw_bridge/PROTOCOL.md says what its drives do
+meanwhile). The lap decides in a running master's own pace; the time only for
+a master that sends one SYNC and waits, and it is long enough that a master
+preempted between its buses is still waited for.
 
 One thread serves every bus (canopen's notifier threads are stopped), polling
 each. A master in the same process may
@@ -50,7 +54,7 @@ SIMULATED_INTERFACES = ("virtual",)  # besides SocketCAN's vcan* channels
 CYCLE_HISTORY = 10_000  # cycles whose duration StandInStats keeps
 POLL_S = 0.002  # s: how long the server waits on one bus for its SYNC before looking at the others (each
 # wake-up takes the GIL from the controller; SDO on another bus waits at most this long)
-SYNC_LOST_S = 0.1  # s: a bus still without its SYNC this long after another bus's is unclocked
+SYNC_LOST_S = 1.0  # s: a bus still without its SYNC this long after another bus's is unclocked
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,7 @@ class StandIn:
         self._synced: set[str] = set()  # buses whose SYNC of the coming cycle is in
         self._unclocked: set[str] = set()  # buses the cycles go on without, until their next SYNC
         self._first_sync_s: float | None = None  # when the coming cycle's first SYNC came in
+        self._lapped = False  # a synced bus has carried the SYNC of the cycle after
         self._held: dict[str, deque[can.Message]] = {name: deque() for name in self.links}
         self._bus_drives: dict[str, tuple[SimulatedDrive, ...]] = {}
         self.cycles = 0
@@ -180,11 +185,11 @@ class StandIn:
             while self._take(name, 0.0):
                 pass
         awaited = [name for name in self.links if name not in self._synced and name not in self._unclocked]
-        if self._synced and awaited and time.monotonic() - self._first_sync_s > SYNC_LOST_S:
+        if self._synced and awaited and (self._lapped or time.monotonic() - self._first_sync_s > SYNC_LOST_S):
             self._unclocked.update(awaited)
             awaited = []
         if self._synced and not awaited:
-            synced, self._synced, self._first_sync_s = self._synced, set(), None
+            synced, self._synced, self._first_sync_s, self._lapped = self._synced, set(), None, False
             self._cycle(synced)
             for name in synced:
                 self._release(name)
@@ -201,6 +206,7 @@ class StandIn:
             return False
         if bus in self._synced and self._is_cycle_frame(bus, msg.arbitration_id):
             self._held[bus].append(msg)
+            self._lapped |= msg.arbitration_id == SYNC_COB_ID
         else:
             link.dispatch(msg)
         return True

@@ -82,7 +82,7 @@ def test_a_drag_of_the_handle_leads_the_base_and_stop_disables_every_drive(serve
         return float(g[0] - hand0[0]) if np.isfinite(g[0]) else 0.0
 
     reached = op.drag_x(handle_ahead, 0.3, hold_s=1.0)
-    assert reached >= 0.3
+    assert reached >= 0.3, f"the handle {reached:.3f} m ahead at the release (0: the grip had ended)"
     moved = server.wait(lambda s: s.qpos_true[0] - x0 >= 0.2, 15, "the base 0.2 m forward")
     assert tilt_deg(moved) < 5.0
     server.wait(lambda s: np.isnan(s.grip_point).all(), 5, "the pull ended at the release")

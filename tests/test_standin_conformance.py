@@ -171,7 +171,8 @@ def test_a_stopped_node_answers_nmt_and_sends_its_heartbeat_only():
 
 def test_every_bus_is_served_whether_or_not_the_others_are_clocked():
     """SDO on a bus whose SYNC is in while another bus's is awaited; a master that clocks one bus only: the
-    cycles step on its SYNC alone (after SYNC_LOST_S once), its drives answer with TPDOs, the others' drives
+    cycles step on its SYNC alone (after SYNC_LOST_S, or at once when it laps the others), its drives answer
+    with TPDOs, the others' drives
     send none and still answer SDO; the heartbeat consumers of every bus trip only when the master's
     heartbeat on that bus stops."""
     topo = private_topology()
@@ -196,6 +197,12 @@ def test_every_bus_is_served_whether_or_not_the_others_are_clocked():
             assert a.sdo[0x6041].raw and b.sdo[0x6041].raw
             assert bench.standin.cycles == 1
             assert wait_until(lambda: bench.standin.cycles == 2, SYNC_LOST_S + 0.5), "the cycle goes on without them"
+            bench.sync_every_bus()  # every bus clocked again
+            started = time.monotonic()
+            for _ in range(2):  # the master goes on to the next cycle on the hip's bus alone: a lap
+                bench.taps[hip.bus].send(can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False))
+            assert wait_until(lambda: bench.standin.cycles == 5), "the lap unclocks the others: both cycles step"
+            assert time.monotonic() - started < SYNC_LOST_S / 2
 
             def clock_the_hip_bus() -> None:
                 for _ in range(50):
@@ -204,7 +211,7 @@ def test_every_bus_is_served_whether_or_not_the_others_are_clocked():
             own = {tpdo_cob_id(1, hip.node_id), tpdo_cob_id(1, wheel.node_id)}
             frames = bench.frames(hip.bus, 0.05, clock_the_hip_bus) + bench.frames(wheel.bus, 0.05)
             assert {m.arbitration_id for m in frames} & own == {tpdo_cob_id(1, hip.node_id)}
-            assert bench.standin.cycles == 52 and a.sdo[0x6041].raw and b.sdo[0x6041].raw
+            assert bench.standin.cycles == 55 and a.sdo[0x6041].raw and b.sdo[0x6041].raw
             assert not a.emcy.log and not b.emcy.log, "the consumers heard the master on every bus"
             beats[wheel.bus].stop()
             assert wait_until(lambda: b.emcy.log, 1.0), "the wheel's bus lost the master's heartbeat"
