@@ -43,13 +43,10 @@ DRAG_PERIOD_S = 4.0
 
 
 def _wait(robot: RobotProcess, condition, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        s = robot.status.read()
-        if s is not None and condition(s):
-            return s
-        time.sleep(0.05)
-    raise SystemExit(f"ui_load: timed out waiting for {what}")
+    s = robot.status.wait(condition, timeout_s, poll_s=0.05)
+    if s is None:
+        raise SystemExit(f"ui_load: timed out waiting for {what}")
+    return s
 
 
 def _window(robot: RobotProcess, seconds: float, during=None) -> dict:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import mujoco
 import pytest
 
@@ -13,13 +11,11 @@ from workstation.robot_process import RobotOptions, RobotProcess
 
 
 def wait_for(robot: RobotProcess, condition, timeout_s: float = 60.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        s = robot.status.read()
-        if s is not None and condition(s):
-            return s
-        time.sleep(0.001)
-    raise AssertionError(f"timed out; last status estop {s.estop}, enable {s.enable}")
+    s = robot.status.wait(condition, timeout_s, poll_s=0.001)
+    if s is None:
+        last = robot.status.read()
+        raise AssertionError(f"timed out; last status estop {last.estop}, enable {last.enable}")
+    return s
 
 
 @pytest.fixture(scope="module")

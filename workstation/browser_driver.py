@@ -267,12 +267,9 @@ class Served:
 
     def wait(self, condition, timeout_s: float = 30.0, what: str = "", poll_s: float = 0.02) -> Snapshot:
         """The first snapshot (read every poll_s) for which condition holds; an AssertionError after timeout_s."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            s = self.read()
-            if condition(s):
-                return s
-            time.sleep(poll_s)
+        s = self.status.wait(condition, timeout_s, poll_s)
+        if s is not None:
+            return s
         s = self.read()
         state = f"stage {s.stage}, upper {s.upper_body_enabled}, base {s.base_enabled}, estop {s.estop}"
         raise AssertionError(f"timed out after {timeout_s} s waiting for {what}: {state}; log: {self.lines[-3:]}")

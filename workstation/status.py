@@ -165,6 +165,16 @@ class StatusBox:
                 return None
             time.sleep(0)
 
+    def wait(self, condition, timeout_s: float, poll_s: float = 0.02) -> Snapshot | None:
+        """The first snapshot (read every poll_s) for which condition holds; None after timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            s = self.read()
+            if s is not None and condition(s):
+                return s
+            time.sleep(poll_s)
+        return None
+
     def close(self) -> None:
         """Detach (and unlink, if this process created the memory)."""
         self._views.clear()
