@@ -23,8 +23,8 @@ law needs its level's projector and runs in the kernel (control_core.posture cal
 same compiled law).
 
 Support guard: the model's wheel contacts are bilateral, so the law can ask
-the floor to pull a wheel down (seen: -775 N on the front wheel when the COM
-goal jumps on a slope), and the real robot would tip. The torque is affine in
+the floor to pull a wheel down (hundreds of newtons on the front wheel when the
+COM goal jumps on a slope), and the real robot would tip. The torque is affine in
 the task references, so the guard blends between the torque that holds every
 task acceleration at zero and the full one, with the largest weight that keeps
 every predicted normal force above min_normal_force.
@@ -127,8 +127,8 @@ class WholeBodyController:
         not the part their references add, nor the external force's effect, its own or through the
         higher levels' compensation of it: the higher tasks, and an operator's pull, may move it,
         in the hold torque too. (The hold as the law with zero references lets the pull through as
-        well; seen: a hold that resisted it stalled the robot at the ramp's foot whenever the
-        support guard scaled the references away.)
+        well: a hold that resisted it would stall the robot at the ramp's foot whenever the support
+        guard scales the references away.)
         """
         cons, dyn = self.cons, self.cons.dyn
         phi = cons.phi

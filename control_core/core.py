@@ -80,8 +80,8 @@ POSTURE_GOAL_SPEED = 1.0  # rad/s (norm over the 9 joints)
 # After enabling, the arm is shaped first: the hand task joins once the posture is within
 # POSTURE_SHAPED (rad, norm) of its nominal, or after SHAPE_MAX_S. A limp arm hangs nearly
 # straight, and a hand task engaged from there reaches with the shoulder and waist instead
-# of bending the elbow: seen standing, the arm stayed straight against its elbow limit with
-# the posture 1.6 rad from nominal, the lowest level unable to bend it out.
+# of bending the elbow: the arm stays straight against its elbow limit, far from nominal, and
+# the posture, the lowest level, cannot bend it out.
 # On a slope the COM task leans the torso, so "shaped" is also a posture that has come to rest
 # (below POSTURE_AT_REST, rad/s) AT_REST_AFTER_S after its goal reached the nominal.
 POSTURE_SHAPED = 0.15
@@ -119,21 +119,18 @@ HAND_FORCE_CUTOFF_HZ = 5.0
 # The terrain's tilt rate for the COM task (ComTask.tilt_rate): the IMU's roll and pitch rate through
 # control_core.tilt_rate's pair of low passes at TILT_CUTOFF_HZ (slow, fast), and faded out as the
 # smallest predicted wheel load falls from TILT_LOAD_N[1] to TILT_LOAD_N[0]: over a lifting wheel the
-# base tilts because it is tipping, and fed back, that tilt drove the wheel further up (seen:
-# slope-guide tipped on the way down). Led by the hand the rate follows the end of a slope change
-# (the smaller of the two). slope-guide's COM maximum, four starts each, through the bridge / direct,
-# with the 1 Hz one alone: 4.95 / 4.97-4.98 mm at 0.35 m/s, 9.9-10.4 / 9.95-10.4 mm at 0.7 m/s; with
-# the pair at 1 and 10 Hz: 4.32-4.33 / 4.35-4.36 mm, 8.4-9.0 / 9.1-11.3 mm; at 1 and 20 Hz: 4.29-4.31
-# / 4.31-4.32 mm, 7.9-9.2 / 7.8-8.0 mm. In goal mode the slow one alone: there the pair raised
-# slope-goal's COM maximum from 4.62 to 5.08-5.13 mm (fast 10 or 20 Hz), at the end of the front
-# wheel's pitch change going up.
+# base tilts because it is tipping, and fed back, that tilt would drive the wheel further up. Led by
+# the hand the rate follows the end of a slope change (the smaller of the two): the fast one follows
+# where the slope ends, the slow one keeps the wheels' roller ripple out. In goal mode the slow one
+# alone: there the fast one disturbs the COM where the front wheel's pitch change ends going up. The
+# figures of each choice are in CHANGELOG.md.
 TILT_CUTOFF_HZ = (1.0, 20.0)
 TILT_LOAD_N = (40.0, 100.0)
 FAULT_HOLD_S = 0.05
 # Traction: a wheel the odometry finds slipping (control_core.odometry; lifted, it spins freely under
 # the law's torque) is instead damped toward the speed of the estimated base motion, with
-# TRACTION_DAMPING, until TRACTION_HOLD_S after its slip was last seen: it lands rolling, not
-# spinning (seen: 4 m/s of slip at the ramp's foot, and a kick to the base when the wheel landed).
+# TRACTION_DAMPING, until TRACTION_HOLD_S after its slip was last found: it lands rolling, not
+# spinning (a wheel spinning at metres per second of slip kicks the base when it lands).
 TRACTION_DAMPING = 0.5  # N m per rad/s (a free wheel, ~0.005 kg m^2, settles in ~10 ms)
 TRACTION_HOLD_S = 0.05
 # What a tick reports for a level that did not run (read-only: shared by every report).
@@ -156,8 +153,8 @@ def _glided(gains: Gains, kp: float, kv: float, alpha: float) -> Gains:
 
 def _scaled(gains: Gains, factors: tuple[float, float]) -> tuple[float, float]:
     """(kp, kv) of gains times factors, capped at what a task accepts: an operator's valid gain scaled
-    past the cap would otherwise be refused by the task in the middle of a tick (seen: COM kp 80000, led
-    by the hand, 1.5 times: ConfigError after 89 ticks, which stopped the loop)."""
+    past the cap would otherwise be refused by the task in the middle of a tick, a ConfigError that
+    would stop the loop."""
     return min(factors[0] * gains.kp, MAX_KP), min(factors[1] * gains.kv, MAX_KV)
 
 
@@ -311,7 +308,7 @@ class ControlCore:
             return [self.com, self.posture, self.base]  # the arm is being shaped: no hand task yet
         if self._hand_mode is HandMode.GUIDE:
             # An operator's pull on the hand turns the base unless its heading ranks above the
-            # posture (seen: 90 degrees over slope-guide with the heading below it) and is strict.
+            # posture (below it, the pull's moment turns the base by tens of degrees) and is strict.
             return [self.com, self.guide, self.base, self.posture]
         # Goal mode: the posture brings the arm back under a moving goal by driving the base, so
         # only the heading ranks above it (the whole base level there tipped slope-goal at the
@@ -422,9 +419,9 @@ class ControlCore:
             # With no goal from the operator the hand rests at the home offset, which the nominal
             # posture puts it at; a posture that came to rest elsewhere (the torso leaning on a
             # slope) would fight that offset from the lowest level, so the hand rests where the
-            # arm holds it (seen: parked on the ramp, the home offset drew the arm 1.2 rad off
-            # nominal and the base crept 3 cm; on the flat, resting the hand short of the home
-            # offset tipped slope-guide on the way down).
+            # arm holds it (the home offset would draw the arm off nominal and the base would creep
+            # on the ramp). On the flat the hand rests at the home offset: short of it, the body's
+            # equilibrium sits behind the support when the robot is led down the ramp.
             near = math.sqrt(error @ error) < POSTURE_SHAPED
             rest = self.nominal_guide_offset if near else self._levelled(self.guide.coordinate(self.dyn))
             self._guide_rest = rest
@@ -439,7 +436,7 @@ class ControlCore:
     def _guide_rest_target(self) -> np.ndarray:
         """The guide goal with no operator goal, in base axes: the rest offset held in heading axes, so a
         base that tilts over a change of slope does not swing the hand back and up under the operator's
-        grip (seen: 10 cm at the ramp's foot, which stretched the grip to its cap)."""
+        grip (far enough, at the ramp's foot, to stretch the grip to its cap)."""
         h0, h1 = self.dyn.heading_direction()
         x, y, z = self._guide_rest.tolist()
         return np.array([h0 * x - h1 * y, h1 * x + h0 * y, z]).dot(self.dyn.base_rotation())  # R^T v
@@ -530,7 +527,7 @@ class ControlCore:
             self._force_feedforward = intent.hand_force_feedforward
             self._start_crossfade()  # the model changes: blend the torque over
         # Only in guide mode does the operator hold the hand; in goal mode the estimate would be the
-        # model's errors read as a hand force (seen on slope-goal: COM error max 19 -> 33 mm).
+        # model's errors read as a hand force, which disturbs the COM task.
         observing = (
             intent.hand_force_feedforward
             and intent.hand_mode is HandMode.GUIDE
@@ -560,10 +557,10 @@ class ControlCore:
             out = self.controller.held()  # a malformed cycle: hold the last torque
         elif active:
             # Led by the hand, the COM task's corrections may not swing a wheel's load by more than
-            # LEAD_LOAD_SWING, the more the further the COM is off (seen: the torso's lean after the ramp's
-            # foot took 130 N off a rear wheel, which the rollers' ripple then lifted). In goal mode the base
+            # LEAD_LOAD_SWING, the more the further the COM is off: the torso's lean after the ramp's foot
+            # can take enough off a rear wheel for the rollers' ripple to lift it. In goal mode the base
             # follows the goal through the posture, the lowest level, and a guard that often held it back
-            # made it lag the goal (slope-goal: COM 47 mm).
+            # would make it lag the goal.
             swing = None
             if self._hand_mode is HandMode.GUIDE:
                 off = math.sqrt(self._last_com_error.dot(self._last_com_error)) - LEAD_SWING_FREE_M
@@ -608,8 +605,8 @@ class ControlCore:
         fx, fy, _ = self.hand_force.force.tolist()
         pull = math.hypot(fx, fy)
         led = math.sqrt(self._last_hand_error.dot(self._last_hand_error)) > UNPARK_HAND_ERROR or pull > LEAD_FORCE
-        # The base drives toward the pull (an admittance): rolling with it alone, the robot stalled
-        # where the floor's slope changes under it (seen: held at the ramp's foot by a 60 N pull).
+        # The base drives toward the pull (an admittance): rolling with it alone, the robot stalls
+        # where the floor's slope changes under it (a 60 N pull does not get it past the ramp's foot).
         self.base.goal_velocity = np.array([LEAD_ADMITTANCE * fx, LEAD_ADMITTANCE * fy, 0.0])
         if self._parked and (speed > UNPARK_SPEED or led or not (active and intent.base_enabled)):
             self._parked = False

@@ -8,8 +8,8 @@
 - base yaw rate: the IMU gyro (its z, the base normal). qdot = UNbar_c qdot_act
   takes the yaw rate from the wheels, assuming none slips; a wheel that
   unloads spins freely, and its spin then reads as a yaw rate of the whole
-  base (seen on the ramp's foot: -1.7 rad/s estimated while the base turned at
-  +0.1 rad/s), which the heading terms of the COM task and the base damping
+  base (at the ramp's foot, a rate of the wrong sign and many times the base's
+  own), which the heading terms of the COM task and the base damping
   answer with wheel torques that spin that wheel further. The gyro does not
   depend on the contacts. With it the wheels over-determine the base's planar
   velocity, and a slipping wheel is left out of it (control_core.odometry): the

@@ -7,11 +7,11 @@ rows of UNbar_c). The gyro measures wz, so the three wheels over-determine
 (vx, vy) by one: a least-squares fit leaves a residual wherever the wheels
 disagree with each other and the gyro.
 
-Why: a wheel that lifts (seen at the ramp's foot, where the rear wheels hop
-across the kink) spins freely under its drive's torque, at up to 36 rad/s
-where its neighbours turn at 5. Taken as rolling, its speed read as a base
-velocity of 2.6 m/s while the base moved at 0.5 m/s, and the COM task's
-damping answered that with the torques that spun it further. When the fit's
+Why: a wheel that lifts (at the ramp's foot the rear wheels hop across the
+kink) spins freely under its drive's torque, several times faster than its
+neighbours. Taken as rolling, its speed reads as a base velocity several times
+the real one, and the COM task's damping answers that with the torques that
+spin it further. When the fit's
 residual exceeds `residual_threshold`, each wheel is left out in turn (the two
 others and the gyro give (vx, vy) exactly) and the estimate closest to the
 last one is kept: one redundant equation can tell that a wheel slips but not

@@ -252,8 +252,8 @@ class BaseTask(Task):
     hand task's reaction, or an operator's pull, gives the base, and the base
     would not follow the hand. The heading has `heading_gains` and is strict:
     it holds its goal (the short way round) against the pull's moment, which
-    would otherwise turn the robot (seen: 90 degrees over slope-guide, with the
-    arm pulled off the base's centre line).
+    would otherwise turn the robot (by tens of degrees over slope-guide, the arm
+    pulled off the base's centre line).
     """
 
     name, dim = "base", 3
@@ -291,9 +291,9 @@ class HeadingTask(Task):
 
     Goal mode needs it apart: the posture can only bring the arm back under a
     moving world goal by driving the base, so a base level above the posture
-    must leave the translation free (seen: the whole base level there tipped
-    slope-goal at the goal's first motion), while a heading left to the levels
-    below it turned the robot 95 degrees over slope-goal.
+    must leave the translation free (the whole base level there tips the robot
+    at the goal's first motion), while a heading left to the levels below it
+    turns the robot by tens of degrees over slope-goal.
     """
 
     name, dim = "heading", 1

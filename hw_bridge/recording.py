@@ -57,7 +57,7 @@ class BusRecorder:
         """Log what the buses still hold, close the log file and the buses; nothing if not started."""
         if self._notifier is not None:
             # The Notifier's readers stop where they are; what they had not taken yet is the traffic's
-            # tail (seen: 389 of a burst of 3000 frames), logged here after them, in each bus's order.
+            # tail (hundreds of frames of a fast burst), logged here after them, in each bus's order.
             self._notifier.stop()
             self._notifier = None
             for bus in self._buses:

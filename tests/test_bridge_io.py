@@ -135,7 +135,7 @@ def test_the_stand_in_as_its_own_process_on_vcan():
 
 
 def test_the_recording_keeps_the_traffics_tail_its_readers_had_not_taken_yet(tmp_path):
-    """Frames still queued when the recording stops are logged too (seen: a faster bridge outran the readers)."""
+    """Frames still queued when the recording stops are logged too (a bridge faster than the readers leaves some)."""
     topo = private_topology()
     log = tmp_path / "burst.log"
     spec = topo.buses[0]

@@ -47,7 +47,7 @@ def test_a_spinning_wheel_is_left_out(twist_to_wheels, wheel):
     rolling = twist_to_wheels @ twist
     odometry.wheel_speeds(rolling, twist[2])  # the base's motion so far
     spinning = rolling.copy()
-    spinning[wheel] += 30.0  # lifted, spun up by its drive (seen: 36 rad/s against 5)
+    spinning[wheel] += 30.0  # lifted, spun up by its drive to several times its neighbours
     speeds = odometry.wheel_speeds(spinning, twist[2])
     assert odometry.slipping == wheel
     assert np.allclose(speeds, rolling, atol=1e-12)
