@@ -165,8 +165,8 @@ class SimulatedDrive(SimulatedNode):
         return max(-limit, min(limit, self.values[TARGET_TORQUE]))
 
     def publish(self, position: int, velocity: int, torque: int, stopped: bool, send: bool = True) -> None:
-        """After the physics step (bus units): the state machine's automatic transitions, then the TPDOs
-        (unless not `send`: no SYNC came on this drive's bus)."""
+        """At the SYNC, the joint sampled (bus units): the state machine's automatic transitions, then the
+        TPDOs (unless not `send`: no SYNC came on this drive's bus)."""
         self.machine.tick(stopped=stopped)
         values = self.values
         values[POSITION], values[VELOCITY], values[TORQUE] = position, velocity, torque

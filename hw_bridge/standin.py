@@ -3,8 +3,9 @@
 It answers on the bus exactly as the real amplifiers would (hw_bridge/PROTOCOL.md),
 so any CANopen master can be tested against it. The SYNC is the clock: once the
 SYNC of a cycle has arrived on every bus (each bus delivers its frames in order,
-so every RPDO of the cycle is in), the drives apply their latched RPDOs, the
-physics advances one control period, and every node sends its TPDOs.
+so every RPDO of the cycle is in), the drives latch their RPDOs, every node
+samples and sends its TPDOs, and the physics advances one control period under
+the latched torques (cyclic synchronous timing: `_cycle`).
 
 Every bus is served on its own terms, as if its drives were alone on it: SDO,
 NMT, heartbeat and EMCY frames are served as they arrive, on every bus, whether
@@ -267,7 +268,11 @@ class StandIn:
             d.check_master(now)
 
     def _cycle(self, synced: set[str]) -> None:
-        """One physics period; the drives and the IMU of the buses in `synced` latch and publish."""
+        """One control period, as drives in cyclic synchronous mode run it: the drives of the buses in
+        `synced` latch the RPDOs received before the SYNC, the drives and the IMU sample the joints and
+        send their TPDOs, then the physics advances one period under the latched torques. A torque
+        therefore acts one period after the sample it was computed from, as on the real robot, and the
+        master's control of the next period overlaps this period's physics."""
         start = time.perf_counter()
         self._check_heartbeats()
         clocked = [d.spec.bus in synced for d in self.drives]
@@ -277,9 +282,6 @@ class StandIn:
         enabled = [d.torque_enabled for d in self.drives]
         targets = [d.target_per_mille() if on else 0 for d, on in zip(self.drives, enabled, strict=True)]
         s = self._drive_scaling()
-        torque = s.torque_si(targets)
-        self.world.set_enabled(np.array(enabled))
-        self.world.step(torque)
         fb = self.world.feedback()
         rows = zip(
             s.counts(fb.position).tolist(),
@@ -292,6 +294,8 @@ class StandIn:
             d.publish(position, velocity, torque_pm, stopped, send=on)
         if self.imu.link.spec.name in synced:
             self.imu.publish(fb.imu_quat, fb.imu_gyro, fb.imu_accel)
+        self.world.set_enabled(np.array(enabled))
+        self.world.step(s.torque_si(targets))
         self._cycle_s.record(time.perf_counter() - start)
         self.cycles += 1
 

@@ -86,14 +86,15 @@ def test_an_independent_canopen_master_brings_a_drive_up_and_moves_its_joint():
             node.rpdo[1]["Target torque"].raw = 200  # per mille of rated: 20 N m
             node.rpdo[1]["Controlword"].raw = 0x0F
             for k in range(100):
+                sampled = world.feedback().position[HIP]  # what the drive samples at the coming SYNC
                 node.rpdo[1].transmit()
                 network.sync.transmit()
                 for bus in others:  # the stand-in steps once the SYNC is on every bus
                     bus.send(can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False))
                 assert wait_until(lambda k=k: standin.cycles > k), "one physics period per SYNC"
             assert world.feedback().position[HIP] - q0 > 5e-3, "the torque moved the joint in MuJoCo"
-            counts = node.sdo[0x6064].raw
-            assert counts == pytest.approx(world.feedback().position[HIP] * hip.counts_per_rad, abs=2)
+            counts = node.sdo[0x6064].raw  # sampled at the last SYNC, before that period's physics
+            assert counts == pytest.approx(sampled * hip.counts_per_rad, abs=1)
     finally:
         network.disconnect()
         for bus in others:
@@ -111,13 +112,16 @@ def test_master_brings_every_drive_up_enables_and_commands_torque(bridge):
     torque[HIP] = 10.0
     fb = cycle(master, 50, torque)
     assert fb.torque[HIP] == pytest.approx(10.0, abs=topo.joint("hip").rated_torque_nm / 1000)
-    assert fb.position[HIP] == pytest.approx(world.feedback().position[HIP], abs=1 / topo.joint("hip").counts_per_rad)
     fb = cycle(master, 2, enable=np.zeros(12, bool))
     assert not fb.enabled.any() and all(d.machine.state is State.SWITCH_ON_DISABLED for d in standin.drives)
+    fb = cycle(master, 50, enable=np.zeros(12, bool))  # on its brake the hip comes to rest: sample = world
+    assert fb.position[HIP] == pytest.approx(world.feedback().position[HIP], abs=1 / topo.joint("hip").counts_per_rad)
     stats = master.stats()
     assert stats.incomplete == 0 and stats.traffic.unknown == 0 and stats.traffic.malformed == 0
+    # The feedback is sent before the period's physics: the stand-in counts the cycle once that has run.
+    assert wait_until(lambda: standin.cycles == stats.cycles), f"{standin.cycles} cycles, master {stats.cycles}"
     own = standin.stats()
-    assert own.cycles == stats.cycles and len(own.cycle_s) == own.cycles and (own.cycle_s > 0).all()
+    assert len(own.cycle_s) == own.cycles and (own.cycle_s > 0).all()
 
 
 def test_master_heartbeat_lost_quick_stops_the_drives_within_their_consumer_time(bridge):
@@ -227,7 +231,7 @@ def test_a_simulation_that_breaks_in_lockstep_falls_silent_and_the_master_faults
         def broken_step(_torque):
             raise FloatingPointError("simulation diverged")
 
-        world.step = broken_step
-        fb = cycle(master, topo.feedback_timeout_cycles)
+        world.step = broken_step  # the breaking cycle's feedback, sampled before its physics, is still sent
+        fb = cycle(master, 1 + topo.feedback_timeout_cycles)
         assert fb.fault.all() and (master.stats().faults == LIVENESS_FAULT).all()
         assert "stand-in: the simulation stopped" in caplog.text and "simulation diverged" in caplog.text
