@@ -33,8 +33,8 @@ from pacing_floor import measure as pacing_floor  # benchmarks/ is on sys.path w
 
 import models
 from control_core.core import Stage
+from control_core.loop import REALTIME_PRIORITY
 from workstation.robot_process import RobotOptions, RobotProcess
-from workstation.session import REALTIME_PRIORITY
 
 ACTIVE = list(Stage).index(Stage.ACTIVE)
 PHASES = ("alone", "watching", "dragging")

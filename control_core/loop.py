@@ -28,6 +28,7 @@ from control_core.core import ControlCore, TickReport
 from control_core.errors import ConfigError
 
 PHASES = ("read", "estimate", "control", "write")
+REALTIME_PRIORITY = 50  # SCHED_FIFO priority of a control loop that wants real time (the robot's others: below)
 
 
 def request_fifo(priority: int) -> str:

@@ -34,6 +34,7 @@ from can.interfaces.virtual import VirtualBus, channels_lock
 from hw_bridge.errors import BridgeError
 from hw_bridge.pdo import SYNC_COB_ID
 from hw_bridge.topology import BusSpec
+from hw_bridge.unix_can import INTERFACE as UNIX_INTERFACE
 
 log = logging.getLogger(__name__)
 
@@ -160,14 +161,17 @@ class BusLink:
         self.network.listeners.append(self.counter)
         self._messages: dict[int, can.Message] = {}
         self._sync = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
+        self.unsent = 0  # cycle frames the interface could not take
         self.bus: can.BusABC | None = None
 
-    def connect(self) -> None:
+    def connect(self, host: bool = False) -> None:
         """Open the bus (a CopyingVirtualBus for the virtual interface, can.Bus otherwise) and connect the Network to
         it, notifier started; BridgeError if it cannot be opened (for SocketCAN, with the reason socketcan_unavailable
-        finds)."""
+        finds). host: this side hosts the channel where the interface has hosts (dreamer_unix: the stand-in)."""
         kwargs: dict = {"interface": self.spec.interface, "channel": self.spec.channel}
-        if self.spec.interface != "virtual":  # a virtual bus has no bit timing
+        if host and self.spec.interface == UNIX_INTERFACE:
+            kwargs["host"] = True
+        if self.spec.interface not in ("virtual", UNIX_INTERFACE):  # buses in software have no bit timing
             kwargs["bitrate"] = self.spec.bitrate
             if self.spec.fd:
                 kwargs["data_bitrate"] = self.spec.data_bitrate
@@ -233,7 +237,7 @@ class BusLink:
         self.counter.expected.update(cob_ids)
 
     def send_pdo(self, cob_id: int, data: bytes) -> None:
-        """A PDO frame: CAN FD with bit-rate switch on an FD bus, classical otherwise.
+        """A PDO frame: CAN FD with bit-rate switch on an FD bus, classical otherwise (see `_send`).
 
         One Message per COB-ID, reused: every interface copies or serialises a frame in send().
         """
@@ -243,13 +247,23 @@ class BusLink:
                 arbitration_id=cob_id, is_extended_id=False, is_fd=self.spec.fd, bitrate_switch=self.spec.fd
             )
         msg.data, msg.dlc = data, len(data)
-        with self.network.send_lock:
-            self.bus.send(msg)
+        self._send(msg)
 
     def send_sync(self) -> None:
-        """SYNC without a counter: a classical frame with no data."""
-        with self.network.send_lock:
-            self.bus.send(self._sync)
+        """SYNC without a counter: a classical frame with no data (see `_send`)."""
+        self._send(self._sync)
+
+    def _send(self, msg: can.Message) -> None:
+        """A cycle frame, never waiting for room: a frame the interface cannot take at once (its queue full, the
+        other side gone) is counted as unsent and dropped, so the cycle goes on and its missing answer shows as
+        lost feedback."""
+        try:
+            with self.network.send_lock:
+                self.bus.send(msg, timeout=0.0)
+        except can.CanError as exc:
+            if not self.unsent:
+                log.warning("bus %s: a frame could not be sent (%s); counting the others", self.spec.name, exc)
+            self.unsent += 1
 
 
 def socketcan_unavailable(channel: str) -> str | None:

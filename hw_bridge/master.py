@@ -31,6 +31,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import can
 import canopen
 import numpy as np
 from canopen.pdo.base import PDO_NOT_VALID
@@ -130,8 +131,15 @@ class MasterStats:
 class CanMaster(Backend):
     """The Backend of the control loop on a topology's buses."""
 
+    DEFAULT_FEEDBACK_WAIT_S = 0.05
+
     def __init__(
-        self, topology: Topology, *, feedback_wait_s: float = 0.05, sdo_timeout_s: float = 0.3, latency_window=10000
+        self,
+        topology: Topology,
+        *,
+        feedback_wait_s: float = DEFAULT_FEEDBACK_WAIT_S,
+        sdo_timeout_s: float = 0.3,
+        latency_window=10000,
     ) -> None:
         loads = check_bus_load(topology)  # a topology over 100 % is refused here, over 80 % warned
         log.info("topology %s at %g Hz:\n%s", topology.name, topology.control_rate_hz, format_bus_loads(loads))
@@ -233,7 +241,10 @@ class CanMaster(Backend):
         self.stop_heartbeat()
         for link in self.links.values():
             if link.bus is not None:
-                link.network.nmt.state = "PRE-OPERATIONAL"  # broadcast: no PDOs without a master
+                try:
+                    link.network.nmt.state = "PRE-OPERATIONAL"  # broadcast: no PDOs without a master
+                except can.CanError as exc:  # the bus is gone (a simulated robot's process ended): nobody to tell
+                    log.warning("bus %s: NMT pre-operational not sent: %s", link.spec.name, exc)
             link.disconnect()
 
     def __enter__(self) -> CanMaster:

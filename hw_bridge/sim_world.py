@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple, Protocol
 
 import mujoco
 import numpy as np
@@ -33,6 +34,31 @@ class ImuNoise:
     quat: float = 0.0
     gyro: float = 0.0
     accel: float = 0.0
+
+
+class WorldTruth(NamedTuple):
+    """The simulation's ground truth at one instant (what no bus carries): time_s s; qpos (nq,) and qvel (nv,)
+    MuJoCo's state; wheel_load (3,) N each wheel's normal force; hand_position (3,) m and hand_velocity (3,)
+    m/s of the hand site, world axes."""
+
+    time_s: float
+    qpos: np.ndarray
+    qvel: np.ndarray
+    wheel_load: np.ndarray
+    hand_position: np.ndarray
+    hand_velocity: np.ndarray
+
+
+class WorldView(Protocol):
+    """What the workstation reads of a simulated world and does to it, in this process or another's."""
+
+    def truth(self) -> WorldTruth:
+        """The ground truth now."""
+        ...
+
+    def apply_hand_force(self, force: np.ndarray) -> None:
+        """A world force (3,) N on the hand, held until changed."""
+        ...
 
 
 class SimWorld:
@@ -132,6 +158,30 @@ class SimWorld:
         position, quat = models.terrain(self.scene).base_pose(x, self._wheel_radius)
         self.data.qpos[0:3], self.data.qpos[3:7] = position, quat
         self.data.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+        self._normal_forces = self._contact_normal_forces()
+
+    def truth(self) -> WorldTruth:
+        """The ground truth now (copies)."""
+        d = self.data
+        return WorldTruth(
+            float(d.time),
+            d.qpos.copy(),
+            d.qvel.copy(),
+            self._normal_forces.copy(),
+            self.hand_position(),
+            self.hand_velocity(),
+        )
+
+    def restore(self, truth: WorldTruth) -> None:
+        """Put the robot in the state `truth` describes (its time, qpos and qvel), as another world left it."""
+        d = self.data
+        if truth.qpos.shape != d.qpos.shape or truth.qvel.shape != d.qvel.shape:
+            raise models.ModelError(
+                f"state of {truth.qpos.size} positions and {truth.qvel.size} velocities: this scene has "
+                f"{d.qpos.size} and {d.qvel.size}"
+            )
+        d.time, d.qpos[:], d.qvel[:] = truth.time_s, truth.qpos, truth.qvel
         mujoco.mj_forward(self.model, self.data)
         self._normal_forces = self._contact_normal_forces()
 

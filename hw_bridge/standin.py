@@ -25,7 +25,8 @@ instead serve the stand-in itself while it waits for feedback (`lockstep()`, as 
 scenarios do): the same dispatch and cycle, on the master's thread.
 
 In-process: `with StandIn(topology, world): ...` opens its own python-can buses.
-As its own process: `workstation simulate --topology vcan`.
+As its own process: `workstation simulate --topology sim` (it hosts the dreamer_unix
+channels, hw_bridge/unix_can.py), which `workstation serve` starts for the sim link.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from control_core.loop import request_fifo
 from hw_bridge.can_bus import BusLink, TrafficStats
 from hw_bridge.drive_node import SimulatedDrive
 from hw_bridge.errors import BridgeError
@@ -51,7 +53,7 @@ from hw_bridge.topology import BusSpec, Topology
 
 log = logging.getLogger(__name__)
 STOPPED_SPEED = 0.05  # rad/s: a quick-stopping joint slower than this has stopped
-SIMULATED_INTERFACES = ("virtual",)  # besides SocketCAN's vcan* channels
+SIMULATED_INTERFACES = ("virtual", "dreamer_unix")  # besides SocketCAN's vcan* channels
 CYCLE_HISTORY = 10_000  # cycles whose duration StandInStats keeps
 POLL_S = 0.002  # s: how long the server waits on one bus for its SYNC before looking at the others (each
 # wake-up takes the GIL from the controller; SDO on another bus waits at most this long)
@@ -89,7 +91,14 @@ def is_simulated(topology: Topology) -> bool:
 class StandIn:
     """The drives and the IMU of `topology`, on their buses, moving the joints of `world`."""
 
-    def __init__(self, topology: Topology, world: SimWorld) -> None:
+    def __init__(
+        self,
+        topology: Topology,
+        world: SimWorld,
+        *,
+        after_cycle: Callable[[], None] | None = None,
+        priority: int | None = None,
+    ) -> None:
         if not is_simulated(topology):
             # On a real bus the stand-in would answer in place of the amplifiers.
             bus = next(b for b in topology.buses if not _simulated_bus(b))
@@ -115,6 +124,9 @@ class StandIn:
         self._cycle_s = RecentValues(CYCLE_HISTORY)
         self._rated: tuple[int, ...] = ()
         self._scaling = self.scaling
+        self.after_cycle = after_cycle  # called after each period's physics (a side channel's update)
+        self.priority = priority  # SCHED_FIFO priority asked for the serving thread (None: normal)
+        self.scheduling = "normal"  # what the serving thread got, in words
         self._stop = threading.Event()
         self._server: threading.Thread | None = None
 
@@ -122,7 +134,7 @@ class StandIn:
     def start(self) -> StandIn:
         """Open the buses, power the nodes on (boot-up messages), start serving."""
         for link in self.links.values():
-            link.connect()
+            link.connect(host=True)
             link.take_over()
         self.drives = tuple(SimulatedDrive(j, self.links[j.bus]) for j in self.topology.joints)
         self.imu = SimulatedImu(self.topology.imu.node_id, self.links[self.topology.imu.bus])
@@ -163,6 +175,9 @@ class StandIn:
 
     # -- the cycle --------------------------------------------------------------------------------
     def _serve(self) -> None:
+        if self.priority is not None:
+            self.scheduling = request_fifo(self.priority)
+            log.info("stand-in: serving thread %s", self.scheduling)
         try:
             self._serve_buses()
         except Exception:
@@ -296,6 +311,8 @@ class StandIn:
             self.imu.publish(fb.imu_quat, fb.imu_gyro, fb.imu_accel)
         self.world.set_enabled(np.array(enabled))
         self.world.step(s.torque_si(targets))
+        if self.after_cycle is not None:
+            self.after_cycle()
         self._cycle_s.record(time.perf_counter() - start)
         self.cycles += 1
 

@@ -16,6 +16,7 @@ Layout (all tables required except `[defaults.joint]`; unknown keys are errors):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import tomllib
@@ -31,6 +32,7 @@ from models.parameters import Parameters, load_parameters
 
 PRESET_DIR = Path(__file__).with_name("topologies")
 PRESETS = ("sim", "vcan", "real")
+CROSS_PROCESS_INTERFACE = "dreamer_unix"  # hw_bridge/unix_can.py (not imported here: no python-can needed)
 
 _NODE_IDS = "an int 1..127 other than 0x7F (the master's heartbeat id)"
 _U16_MAX = 0xFFFF  # 0x1016 consumer and 0x1017 producer times are u16 ms
@@ -236,6 +238,20 @@ class Topology:
     def joint(self, name: str) -> JointSpec:
         """The JointSpec of an actuated joint; TopologyError for a name not in ACTUATED_JOINTS."""
         return self.joints[self.joint_index(name)]
+
+    @property
+    def across_processes(self) -> bool:
+        """Whether its buses are dreamer_unix channels: the stand-in hosts them in its own process."""
+        return any(b.interface == CROSS_PROCESS_INTERFACE for b in self.buses)
+
+    def in_one_process(self) -> Topology:
+        """The same buses with every dreamer_unix channel on python-can's virtual interface instead (same channel
+        names): for a stand-in served in this process, deterministically (scenarios, tests)."""
+        buses = tuple(
+            dataclasses.replace(b, interface="virtual") if b.interface == CROSS_PROCESS_INTERFACE else b
+            for b in self.buses
+        )
+        return dataclasses.replace(self, buses=buses)
 
 
 # --- loading ---------------------------------------------------------------------------------

@@ -13,11 +13,14 @@ Nothing stays on the machine's network: the sockets are files in a directory onl
 this user may enter. The interface is registered through python-can's `can.interface`
 entry point (pyproject.toml), so python-can finds it by name.
 
-A participant that stops reading loses frames and never stalls the others, as a CAN
+A client that stops reading loses frames and never stalls the others, as a CAN
 controller whose receive FIFO overflows: the host drops a frame for a client whose
-socket is full (counted in `dropped`). A send that cannot be queued within its timeout
-(default: none, it waits) raises can.CanOperationError, as does any send after the
-other side is gone; the host gone, a client's `recv` returns None (its timeout waited).
+socket is full (counted in `dropped`). The host relays as it receives, so the host must
+keep receiving (the stand-in serves its buses all the time): a host that stops reading
+holds its clients' frames back, and their sends then fail. A send that cannot be queued
+within its timeout (default: none, it waits) raises can.CanOperationError, as does any
+send after the other side is gone; the host gone, a client's `recv` returns None once
+its timeout has passed.
 
 The channel name is a file name ([A-Za-z0-9_.-], at most 64 characters). Linux only
 (SOCK_SEQPACKET on Unix sockets).
@@ -32,11 +35,13 @@ import re
 import select
 import socket
 import tempfile
+import threading
 import time
 from collections import deque
 from pathlib import Path
 
 import can
+from can.broadcastmanager import ThreadBasedCyclicSendTask
 from can.interfaces.socketcan.constants import (
     CAN_EFF_FLAG,
     CAN_ERR_FLAG,
@@ -67,6 +72,15 @@ def channel_path(channel: str) -> Path:
     if not isinstance(channel, str) or not _CHANNEL.fullmatch(channel) or channel in (".", ".."):
         raise can.CanInitializationError(f"channel {channel!r}: expected 1-64 characters of A-Z a-z 0-9 _ . -")
     return socket_dir() / channel
+
+
+def is_hosted(channel: str) -> bool:
+    """Whether a process hosts `channel` now (its socket accepts a connection)."""
+    try:
+        UnixCanBus._connect(channel_path(channel)).close()
+    except can.CanInitializationError:
+        return False
+    return True
 
 
 def _message(frame: bytes, channel: str) -> can.Message:
@@ -162,8 +176,11 @@ class UnixCanBus(can.BusABC):
     def _client_receive(self, timeout: float | None) -> can.Message | None:
         sock = self._socket
         while True:
-            if self._peer_gone:
-                if timeout:
+            if self._peer_gone:  # nothing will come: wait the timeout out (None: until shut down)
+                if timeout is None:
+                    while self._open:
+                        time.sleep(0.05)
+                elif timeout:
                     time.sleep(timeout)
                 return None
             try:
@@ -185,14 +202,16 @@ class UnixCanBus(can.BusABC):
         inbox = self._inbox
         deadline = None if timeout is None else time.monotonic() + timeout
         while not inbox:
-            events = self._epoll.poll(-1.0 if deadline is None else max(0.0, deadline - time.monotonic()))
+            # One event, one frame: what is still waiting stays in the sockets, so the epoll's descriptor
+            # (fileno) stays readable while any frame is (a select loop or an asyncio Notifier sees them all).
+            events = self._epoll.poll(-1.0 if deadline is None else max(0.0, deadline - time.monotonic()), 1)
             if not events:
                 return None  # the timeout passed
-            for fd, _mask in events:
-                if fd == self._listener.fileno():
-                    self._accept()
-                else:
-                    self._read_client(fd)
+            fd = events[0][0]
+            if fd == self._listener.fileno():
+                self._accept()
+            else:
+                self._read_client(fd)
         return inbox.popleft()
 
     def _accept(self) -> None:
@@ -206,20 +225,18 @@ class UnixCanBus(can.BusABC):
             self._epoll.register(sock.fileno(), select.EPOLLIN)
 
     def _read_client(self, fd: int) -> None:
-        """Every frame waiting on one client's socket: relayed to the other clients, kept for this host."""
-        sock = self._clients[fd]
-        while True:
-            try:
-                frame = sock.recv(CANFD_MTU)
-            except BlockingIOError:
-                return
-            except OSError:
-                frame = b""
-            if not frame:
-                self._drop_client(fd)
-                return
-            self._deliver(frame, skip=fd)
-            self._inbox.append(_message(frame, self.channel))
+        """One frame of a client's socket: relayed to the other clients, kept for this host."""
+        try:
+            frame = self._clients[fd].recv(CANFD_MTU)
+        except BlockingIOError:
+            return
+        except OSError:
+            frame = b""
+        if not frame:
+            self._drop_client(fd)
+            return
+        self._deliver(frame, skip=fd)
+        self._inbox.append(_message(frame, self.channel))
 
     def _drop_client(self, fd: int) -> None:
         self._epoll.unregister(fd)
@@ -265,6 +282,22 @@ class UnixCanBus(can.BusABC):
                 gone.append(fd)
         for fd in gone:
             self._drop_client(fd)
+
+    def _send_periodic_internal(self, msgs, period, duration=None, autostart=True, modifier_callback=None):
+        """python-can's thread-based periodic task (a heartbeat), which goes on after a full socket and stops once the
+        host is gone (python-can logs the error; its thread does not raise)."""
+        if not hasattr(self, "_lock_send_periodic"):
+            self._lock_send_periodic = threading.Lock()
+        return ThreadBasedCyclicSendTask(
+            bus=self,
+            lock=self._lock_send_periodic,
+            messages=msgs,
+            period=period,
+            duration=duration,
+            on_error=lambda _exc: not self._peer_gone,
+            autostart=autostart,
+            modifier_callback=modifier_callback,
+        )
 
     # -- the rest of python-can's interface -----------------------------------------------------------
     def fileno(self) -> int:

@@ -14,8 +14,9 @@ _run = itertools.count()
 
 
 def private_topology(source: str = "sim") -> Topology:
-    """The preset with channels no other test uses (python-can's virtual channels are process-wide)."""
-    topo = load_topology(source)
+    """The preset served in this process (virtual buses), with channels no other test uses (python-can's virtual
+    channels are process-wide)."""
+    topo = load_topology(source).in_one_process()
     n = next(_run)
     buses = tuple(dataclasses.replace(b, channel=f"{b.channel}_t{n}") for b in topo.buses)
     return dataclasses.replace(topo, buses=buses)

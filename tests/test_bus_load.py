@@ -128,7 +128,7 @@ def test_a_tight_bus_warns(tmp_path):
 def test_cli_prints_every_bus(capsys):
     assert main(["bus-load"]) == 0
     out = capsys.readouterr().out
-    for name in ("base", "torso", "upper_arm", "wrist", "virtual:dreamer_base", "FD 1M/5M", "68.0"):
+    for name in ("base", "torso", "upper_arm", "wrist", "dreamer_unix:dreamer_base", "FD 1M/5M", "68.0"):
         assert name in out
     assert main(["bus-load", "real"]) == 0
     assert "socketcan:can3" in capsys.readouterr().out

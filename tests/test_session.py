@@ -95,7 +95,7 @@ def test_the_bridge_records_its_traffic_and_the_direct_path_has_none(session, tm
     with pytest.raises(WorkstationError, match="direct link has no bus"):
         session.record(True)
     session.switch_link("sim")
-    assert session.info().path == "bridge (sim topology)"
+    assert session.info().path.startswith("bridge (sim topology, stand-in process ")
     path = session.record(True)
     ticks = session.loop.ticks
     wait_for(lambda: session.loop.ticks > ticks + 200)

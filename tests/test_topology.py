@@ -75,9 +75,12 @@ def test_presets_load_with_the_real_layout(name):
 
 def test_presets_differ_only_in_interface_and_channel():
     sim, vcan, real = (load_topology(name) for name in PRESETS)
-    assert [(b.interface, b.channel) for b in sim.buses] == [
-        ("virtual", c) for c in ("dreamer_base", "dreamer_torso", "dreamer_upper_arm", "dreamer_wrist")
-    ]
+    channels = ("dreamer_base", "dreamer_torso", "dreamer_upper_arm", "dreamer_wrist")
+    assert [(b.interface, b.channel) for b in sim.buses] == [("dreamer_unix", c) for c in channels]
+    assert sim.across_processes and not vcan.across_processes and not real.across_processes
+    one = sim.in_one_process()
+    assert [(b.interface, b.channel) for b in one.buses] == [("virtual", c) for c in channels]
+    assert not one.across_processes and one.joints == sim.joints and vcan.in_one_process() == vcan
     assert [(b.interface, b.channel) for b in vcan.buses] == [("socketcan", f"vcan{i}") for i in range(4)]
     assert [(b.interface, b.channel) for b in real.buses] == [("socketcan", f"can{i}") for i in range(4)]
 

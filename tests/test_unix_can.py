@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import select
 import shutil
 import socket
 import tempfile
@@ -192,3 +193,33 @@ def test_bad_channels_and_a_missing_host_are_named():
 def test_hosted_channels_are_detected():
     with UnixCanBus(CHANNEL, host=True):
         assert {"interface": "dreamer_unix", "channel": CHANNEL} in can.detect_available_configs("dreamer_unix")
+
+
+def test_the_hosts_descriptor_is_readable_while_any_frame_waits(no_fd_leaks):
+    """A select loop (or python-can's asyncio Notifier) on fileno() gets every frame, one recv per wake-up."""
+    with UnixCanBus(CHANNEL, host=True) as host, UnixCanBus(CHANNEL) as client:
+        pump(host)
+        for k in range(3):
+            client.send(can.Message(arbitration_id=0x100 + k, data=b"", is_extended_id=False))
+        got = []
+        while select.select((host.fileno(),), (), (), 0.2)[0]:
+            msg = host.recv(0.0)
+            if msg is not None:
+                got.append(msg.arbitration_id)
+        assert got == [0x100, 0x101, 0x102]
+
+
+def test_a_client_waiting_forever_on_a_gone_host_returns_when_shut_down(no_fd_leaks):
+    host = UnixCanBus(CHANNEL, host=True)
+    client = UnixCanBus(CHANNEL)
+    pump(host)
+    host.shutdown()
+    assert client.recv(0.0) is None  # sees the host gone
+    result = []
+    waiting = threading.Thread(target=lambda: result.append(client.recv(None)))
+    waiting.start()
+    time.sleep(0.2)
+    assert waiting.is_alive(), "None: it waits (does not spin out at once)"
+    client.shutdown()
+    waiting.join(2.0)
+    assert result == [None]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -35,7 +36,7 @@ def _scenario(args: argparse.Namespace) -> int:
     from workstation.robot_link import LinkOptions
     from workstation.scenarios import run_scenario
 
-    link = LinkOptions(direct=args.direct, topology=args.topology, record=args.record)
+    link = LinkOptions(direct=args.direct, topology=args.topology, record=args.record, in_one_process=True)
     results = run_scenario(args.name, speed=args.speed, out=args.out, link=link)
     for m in results:
         print(f"{m['scenario']}: wrote {m['output_dir']}")
@@ -61,25 +62,62 @@ def _bus_load(args: argparse.Namespace) -> int:
 
 def _simulate(args: argparse.Namespace) -> int:
     import contextlib
+    import os
+    import signal
     import time
 
+    from control_core.loop import REALTIME_PRIORITY
     from hw_bridge.standin import world_for
     from hw_bridge.topology import load_topology
+    from hw_bridge.world_box import PushBox, TruthBox
     from workstation.robot_link import standin_on
+    from workstation.sim_process import PARENT_GONE_S, READY
 
     topology = load_topology(args.topology)
-    with standin_on(topology, world_for(topology, args.scene), args.record) as standin:
+    world = world_for(topology, args.scene)
+    after_cycle = None
+    parent = None
+    if args.truth:  # started by a workstation: its world's boxes (the workstation unlinks them)
+        nq, nv = world.model.nq, world.model.nv
+        truth, push = TruthBox(nq, nv, args.truth, track=False), PushBox(nq, nv, args.push, track=False)
+        start = push.start()
+        if start is not None:
+            world.restore(start)
+        parent = os.getppid()
+
+        def after_cycle() -> None:
+            force = push.hand_force()
+            if force is not None:
+                world.apply_hand_force(force)
+            truth.write(world.truth())
+
+    if args.start_x:
+        world.place_base(args.start_x)
+    if args.truth:
+        truth.write(world.truth())
+    # SIGTERM (the workstation stopping it) ends the run as Ctrl-C does.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # The serving thread just below the control loop's priority: a simulated robot is hardware, not preempted by
+    # the browser's process.
+    priority = REALTIME_PRIORITY - 1
+    with standin_on(topology, world, args.record, after_cycle=after_cycle, priority=priority) as standin:
         for bus in topology.buses:
             nodes = [f"{j.name}={j.node_id}" for j in topology.joints_on(bus.name)]
             if topology.imu.bus == bus.name:
                 nodes.append(f"imu={topology.imu.node_id}")
             print(f"{bus.name:<10} {bus.interface}:{bus.channel}  {' '.join(nodes)}")
-        print(f"stand-in up on scene {args.scene}: one physics period per SYNC; Ctrl-C stops", flush=True)
+        print(f"{READY} on scene {args.scene}: one physics period per SYNC; Ctrl-C stops", flush=True)
         end = None if args.seconds is None else time.monotonic() + args.seconds
+        gone_since = None
         with contextlib.suppress(KeyboardInterrupt):
             while end is None or time.monotonic() < end:
                 time.sleep(0.05)
-        print(f"stopped: {standin.stats()}")
+                if parent is not None and os.getppid() != parent:
+                    gone_since = gone_since or time.monotonic()
+                    if time.monotonic() - gone_since > PARENT_GONE_S:
+                        print("the workstation that started this stand-in is gone: stopping", flush=True)
+                        break
+        print(f"stopped: {standin.stats()} (serving thread {standin.scheduling})", flush=True)
     return 0
 
 
@@ -140,6 +178,11 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--scene", choices=models.SCENE_NAMES, default="slope8")
     simulate.add_argument("--record", type=Path, help="write the bus traffic to FILE (candump format for .log)")
     simulate.add_argument("--seconds", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
+    simulate.add_argument("--start-x", type=float, default=0.0, help="the base's start, world x, m (default 0)")
+    simulate.add_argument(
+        "--truth", metavar="NAME", help="publish the ground truth to a workstation's shared memory NAME"
+    )
+    simulate.add_argument("--push", metavar="NAME", help="take hand force and start state from shared memory NAME")
     simulate.set_defaults(run=_simulate)
     bus_load = sub.add_parser("bus-load", help="print each CAN bus's worst-case load for a topology")
     bus_load.add_argument("topology", nargs="?", default="sim", help="a preset (sim, vcan, real) or a TOML file")
@@ -156,6 +199,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--speed {args.speed}: expected 0 < speed <= 1 m/s")
     if args.command == "simulate" and args.seconds is not None and not args.seconds > 0:  # NaN too
         parser.error(f"--seconds {args.seconds}: expected a number of seconds > 0")
+    if args.command == "simulate" and (args.truth is None) != (args.push is None):
+        parser.error("--truth and --push: give both (a workstation's world boxes) or neither")
+    if args.command == "simulate" and not math.isfinite(args.start_x):
+        parser.error(f"--start-x {args.start_x}: expected a finite number of metres")
     # The packages' error roots are what a user can cause and fix; anything else is a bug, and its traceback shows.
     try:
         return args.run(args)

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hw_bridge.sim_world import SimWorld
+from hw_bridge.sim_world import WorldView
 from workstation.errors import WorkstationError
 from workstation.operator import Grip
 
@@ -38,7 +38,7 @@ class _Held(NamedTuple):
 class HandGrip:
     """The handle's grip on `world`'s hand. hold() / release() from any thread, apply() in the loop."""
 
-    def __init__(self, world: SimWorld, grip: Grip | None = None, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, world: WorldView, grip: Grip | None = None, clock: Callable[[], float] = time.monotonic):
         self.world = world
         self.grip = grip or Grip()
         self.clock = clock
@@ -58,7 +58,7 @@ class HandGrip:
         p = np.array(point, dtype=float) if _is_vector(point) else None
         if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
             raise WorkstationError(f"grip point {point!r}: expected 3 finite numbers (m)")
-        reach = float(np.linalg.norm(p - self.world.hand_position()))
+        reach = float(np.linalg.norm(p - self.world.truth().hand_position))
         if reach > MAX_REACH_M:
             raise WorkstationError(f"grip point {p.round(3).tolist()}: {reach:.2f} m from the hand, expected <= 1 m")
         now = self.clock()
@@ -84,7 +84,8 @@ class HandGrip:
                 self.force = np.zeros(3)
                 self.world.apply_hand_force(self.force)
             return
-        self.force = self.grip.force(held.point, held.velocity, self.world.hand_position(), self.world.hand_velocity())
+        truth = self.world.truth()
+        self.force = self.grip.force(held.point, held.velocity, truth.hand_position, truth.hand_velocity)
         self.world.apply_hand_force(self.force)
 
 

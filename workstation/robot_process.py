@@ -30,12 +30,12 @@ from pathlib import Path
 from typing import Any
 
 from control_core.errors import ControlError
-from control_core.loop import request_fifo
+from control_core.loop import REALTIME_PRIORITY, request_fifo
 from hw_bridge.errors import BridgeError
 from models.errors import ModelError
 from workstation.errors import WorkstationError
 from workstation.scenarios import LiveScenario
-from workstation.session import REALTIME_PRIORITY, Session
+from workstation.session import Session
 from workstation.status import StatusBox
 
 log = logging.getLogger(__name__)

@@ -36,13 +36,13 @@ from hw_bridge.cia402 import State
 from hw_bridge.errors import BridgeError
 from hw_bridge.master import CanMaster, Group
 from hw_bridge.recording import BusRecorder
-from hw_bridge.sim_world import SimWorld
+from hw_bridge.sim_world import WorldTruth, WorldView
 from hw_bridge.standin import is_simulated
 from models.controller_model import ControllerModel, build_controller_model
 from models.joints import ACTUATED_JOINTS
 from workstation.errors import WorkstationError
 from workstation.grip import HandGrip
-from workstation.robot_link import LinkOptions, RobotLink, open_link, world_for_link
+from workstation.robot_link import LinkOptions, RobotLink, open_link, open_process_link, world_for_link
 from workstation.status import GAIN_KEYS, StatusBox
 
 log = logging.getLogger(__name__)
@@ -54,7 +54,6 @@ GROUPS = ("upper body", "base")
 STAGES = tuple(Stage)
 CONTROL_WINDOW = 1000  # ticks whose control time the status's median and p99 describe
 STATS_EVERY = 32  # publishes between recomputing them (~0.5 s)
-REALTIME_PRIORITY = 50  # SCHED_FIFO priority asked for by a paced session that wants real time
 
 
 def link_options(choice: str | LinkOptions) -> LinkOptions:
@@ -110,7 +109,8 @@ class Session:
         self._recorder: BusRecorder | None = None
         self.cm: ControllerModel = build_controller_model()
         self.intents = IntentBox()
-        self.world: SimWorld | None = None
+        self.world: WorldView | None = None  # the open link's simulated world, in this process or the stand-in's
+        self._carried: WorldTruth | None = None  # where the last link's world left the robot, for the next one
         self.grip: HandGrip | None = None
         self.link: RobotLink | None = None
         self.core: ControlCore | None = None
@@ -128,7 +128,7 @@ class Session:
         self._after_tick_hooks: tuple = ()  # replaced whole (copy on write): the loop iterates one tuple
         self._open(link)
         if self._status is None:
-            nq = 0 if self.world is None else self.world.model.nq
+            nq = 0 if self.world is None else len(self.world.truth().qpos)
             self._status = StatusBox(nq, create=True)
         self._contact_offsets = self._wheel_contact_offsets()
 
@@ -279,7 +279,7 @@ class Session:
             options = self._require_simulated("Reset robot")
             self._stop_loop()
             self._close_link()
-            self.world = None
+            self._carried = None
             self._open(options)
             self.start()
 
@@ -320,26 +320,34 @@ class Session:
 
     # -- opening and closing links -------------------------------------------------------------------
     def _open(self, choice: str | LinkOptions) -> None:
-        """Open a link (and the simulated world it needs); on failure, no link and a WorkstationError."""
+        """Open a link (and the simulated world it needs, from where the last link's left the robot); on failure,
+        no link and a WorkstationError."""
         label = choice if isinstance(choice, str) else "link"
         self.intents.update(upper_body_enabled=False, base_enabled=False)
         try:
             options = link_options(choice)
             simulated = options.direct or is_simulated(options.bus_topology)
-            if simulated and self.world is None:
-                self.world = world_for_link(self.scene, PERIOD_S, options)
-                if self.start_x:
-                    self.world.place_base(self.start_x)
             if not simulated:
-                self.world = None
-            link = self._stack.enter_context(open_link(self.world, options) if simulated else open_real(options))
+                self._carried = None
+                link = self._stack.enter_context(open_real(options))
+            elif options.standin_process:
+                link = self._stack.enter_context(
+                    open_process_link(options, self.scene, self._carried, self.start_x, self.paced)
+                )
+            else:
+                world = world_for_link(self.scene, PERIOD_S, options)
+                if self._carried is not None:
+                    world.restore(self._carried)
+                elif self.start_x:
+                    world.place_base(self.start_x)
+                link = self._stack.enter_context(open_link(world, options))
         except (BridgeError, models.ModelError, WorkstationError, OSError) as exc:
             self._stack.close()
-            self.link, self.options, self.core, self.loop, self.grip = None, None, None, None, None
+            self.link, self.options, self.core, self.loop, self.grip, self.world = None, None, None, None, None, None
             self.error = f"{label}: {exc}"
             raise WorkstationError(self.error) from exc
-        start = self._start_position()
-        self.link, self.options, self.error = link, options, ""
+        start = self._start_position(link.world)
+        self.link, self.options, self.error, self.world = link, options, "", link.world
         self.grip = None if self.world is None else HandGrip(self.world)
         self.core = ControlCore(self.cm, PERIOD_S, self.intents, start)
         self.loop = ControlLoop(link.backend, self.core, PERIOD_S, paced=self.paced, on_tick=self._after_tick)
@@ -347,12 +355,12 @@ class Session:
         self._mark = (0, 0)  # ticks, missed at the start of timing()'s window
         log.info("link %s open: %s", link_name(options), link.path)
 
-    def _start_position(self) -> np.ndarray:
+    def _start_position(self, world: WorldView | None) -> np.ndarray:
         """The odometry's origin: where the last link's estimate left the base, else the world's start."""
         if self.core is not None:
             return self.core.estimator.position.copy()
-        if self.world is not None:
-            return self.world.data.qpos[0:3].copy()
+        if world is not None:
+            return world.truth().qpos[0:3].copy()
         return np.zeros(3)
 
     def _close_link(self) -> None:
@@ -360,8 +368,11 @@ class Session:
         if self.grip is not None:
             self.grip.release()
             self.grip.apply()
+        if self.world is not None:
+            with contextlib.suppress(WorkstationError):  # a stand-in process that never served has left no state
+                self._carried = self.world.truth()
         self._stack.close()  # the master's stop() disables every drive with its last cycles
-        self.link = None
+        self.link, self.world, self.grip = None, None, None
         self._publish_closed()
 
     def _publish_closed(self) -> None:
@@ -469,9 +480,10 @@ class Session:
             put("drive_fault")[:] = 0.0
         world = self.world
         if world is not None:
-            put("qpos_true")[:] = world.data.qpos
+            truth = world.truth()
+            put("qpos_true")[:] = truth.qpos
             put("has_truth")[0] = 1.0
-            put("wheel_load_true")[:] = world.wheel_normal_forces()
+            put("wheel_load_true")[:] = truth.wheel_load
             grip = self.grip
             point = None if grip is None else grip.point
             put("grip_force")[:] = 0.0 if grip is None else grip.force

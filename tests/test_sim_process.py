@@ -1,0 +1,132 @@
+"""The stand-in in its own process: CAN frames across the process boundary, and either side dying."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import canopen
+import numpy as np
+import pytest
+
+from control_core.backend import DriveCommand
+from hw_bridge.cia402 import State, state_of
+from hw_bridge.drive_node import EMCY_HEARTBEAT_LOST
+from hw_bridge.master import LIVENESS_FAULT, CanMaster, Group
+from hw_bridge.pdo import DRIVE_EDS
+from hw_bridge.topology import load_topology
+from hw_bridge.unix_can import SOCKET_DIR_ENV
+from workstation.session import Session
+from workstation.sim_process import SimProcess
+
+ALL_ON = np.ones(12, bool)
+AHEAD = np.array([0.12, 0.0, 0.0])  # m: where the handle is led, ahead of the hand
+
+
+@pytest.fixture(autouse=True)
+def socket_folder(monkeypatch):
+    """Channels of this test only (the child processes inherit the variable)."""
+    folder = tempfile.mkdtemp(prefix="dsim")
+    monkeypatch.setenv(SOCKET_DIR_ENV, folder)
+    yield folder
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+def cycle(master: CanMaster, n: int, enable=ALL_ON):
+    for _ in range(n):
+        master.write(DriveCommand(np.zeros(12), enable))
+    return master.read()
+
+
+def test_the_master_latches_lost_feedback_when_the_standin_process_dies():
+    topo = load_topology("sim")
+    with SimProcess("sim", "flat") as sim, CanMaster(topo) as master:
+        master.enable(Group.ALL)
+        fb = cycle(master, 10)
+        assert fb.enabled.all() and not fb.fault.any()
+        os.kill(sim.process.pid, signal.SIGKILL)
+        sim.process.wait(5)
+        start = time.monotonic()
+        fb = cycle(master, topo.feedback_timeout_cycles)
+        assert fb.fault.all() and (master.faults() == LIVENESS_FAULT).all()
+        assert time.monotonic() - start < 1.0 + topo.feedback_timeout_cycles * master.feedback_wait_s
+        cycle(master, 5)  # the master goes on cycling, its frames unsent
+    # and stops without the other side (no exception from the disable cycles or the NMT broadcast)
+
+
+MASTER_SCRIPT = """
+import sys, numpy as np
+from control_core.backend import DriveCommand
+from hw_bridge.master import CanMaster, Group
+from hw_bridge.topology import load_topology
+master = CanMaster(load_topology("sim")).start()
+master.enable(Group.ALL)
+for _ in range(10):
+    master.write(DriveCommand(np.zeros(12), np.ones(12, bool)))
+print("enabled", flush=True)
+while True:
+    master.write(DriveCommand(np.zeros(12), np.ones(12, bool)))
+"""
+
+
+def test_the_drives_quick_stop_on_the_heartbeat_when_the_workstation_process_dies():
+    topo = load_topology("sim")
+    hip = topo.joint("hip")
+    with SimProcess("sim", "flat"):
+        workstation = subprocess.Popen([sys.executable, "-c", MASTER_SCRIPT], stdout=subprocess.PIPE, text=True)
+        network = canopen.Network()
+        try:
+            assert workstation.stdout.readline().strip() == "enabled"
+            network.connect(interface="dreamer_unix", channel=topo.bus(hip.bus).channel)
+            node = canopen.RemoteNode(hip.node_id, str(DRIVE_EDS))
+            network.add_node(node)
+            assert state_of(node.sdo[0x6041].raw) is State.OPERATION_ENABLED
+            workstation.kill()
+            workstation.wait(5)
+            killed = time.monotonic()
+            states = []
+            while time.monotonic() - killed < 3.0:
+                states.append(state_of(node.sdo[0x6041].raw))
+                if states[-1] is not State.OPERATION_ENABLED:
+                    break
+                time.sleep(0.02)
+            stopped_after = time.monotonic() - killed
+            assert states[-1] in (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED), states[-3:]
+            consumer = topo.heartbeat_consumer_ms / 1000
+            assert consumer - 0.1 < stopped_after < consumer + 0.5, f"quick stop {stopped_after:.2f} s after the kill"
+            assert node.sdo[0x1003][1].raw & 0xFFFF == EMCY_HEARTBEAT_LOST
+        finally:
+            network.disconnect()
+            if workstation.poll() is None:
+                workstation.kill()
+            workstation.stdout.close()
+
+
+def test_a_session_on_the_sim_link_sees_the_standin_process_world_and_pulls_its_hand():
+    with Session("flat", "sim", paced=True) as session:
+        assert "stand-in process" in session.info().path and session.info().simulated
+        session.start()
+        s = session.status_box.wait(lambda s: s.ticks > 200 and s.has_truth, 10.0)
+        assert s is not None and s.wheel_load_true.min() > 100, "the robot stands on its wheels in the other process"
+        x0 = s.qpos_true[0]
+        session.arm("upper body", True)
+        session.arm("base", True)
+        assert session.status_box.wait(lambda s: s.stage == 3, 15.0) is not None, "active"
+        pulls = []
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:  # the operator leads by the hand, the handle 12 cm ahead of it
+            session.hold_grip((session.world.truth().hand_position + AHEAD).tolist())
+            time.sleep(0.05)
+            pulls.append(session.status_box.read().grip_force[0])
+        s = session.status_box.read()
+        assert np.median(pulls) > 5.0, "the grip pulls the hand forward"
+        assert s.qpos_true[0] - x0 > 0.02, "the pull crossed over to the stand-in's process and led the base"
+        session.release_grip()
+        x_before = session.world.truth().qpos[0]
+        session.switch_link("direct")
+        assert session.world.truth().qpos[0] == pytest.approx(x_before, abs=0.01), "the robot stays where it was"
