@@ -380,7 +380,7 @@ class CanMaster(Backend):
                 remaining = deadline - time.perf_counter()
                 if remaining <= 0:
                     break
-                if link.receive(0.0) or (idle is not None and idle()):
+                if idle is not None and (link.receive(0.0) or idle()):
                     continue  # a frame, or the drives in this process answered: look again
                 if not link.receive(remaining):
                     break

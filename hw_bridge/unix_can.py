@@ -6,8 +6,8 @@ the channel (a master, a recorder, any python-can program: `can.Bus(interface=
 "dreamer_unix", channel="dreamer_base")`) connects to it. A frame one participant
 sends reaches every other participant once, in the order the host saw it: the host
 relays its clients' frames to one another as it receives them. Each datagram is one
-frame in python-can's SocketCAN layout (`build_can_frame`: 16 bytes classical, 72
-bytes FD), so a frame keeps its FD and bit-rate-switch flags.
+frame in python-can's SocketCAN layout (`build_can_frame`'s bytes: 16 classical, 72
+FD), so a frame keeps its FD and bit-rate-switch flags.
 
 Nothing stays on the machine's network: the sockets are files in a directory only
 this user may enter. The interface is registered through python-can's `can.interface`
@@ -34,6 +34,7 @@ import os
 import re
 import select
 import socket
+import struct
 import tempfile
 import threading
 import time
@@ -48,10 +49,11 @@ from can.interfaces.socketcan.constants import (
     CAN_RTR_FLAG,
     CANFD_BRS,
     CANFD_ESI,
+    CANFD_FDF,
     CANFD_MTU,
     MAX_29_BIT_ID,
 )
-from can.interfaces.socketcan.socketcan import build_can_frame, dissect_can_frame
+from can.util import CAN_FD_DLC
 
 log = logging.getLogger(__name__)
 
@@ -83,9 +85,46 @@ def is_hosted(channel: str) -> bool:
     return True
 
 
-def _message(frame: bytes, channel: str) -> can.Message:
-    """A received frame (SocketCAN layout) as a can.Message, stamped now."""
-    can_id, dlc, flags, data = dissect_can_frame(frame)
+# python-can's SocketCAN header (can_id, len, flags, pad, len8_dlc) and, per payload size, the CAN FD length
+# that holds it: encode/decode below make and read python-can's layout byte for byte (test_unix_can checks),
+# without build_can_frame's search of the length table and logging calls on every frame (4 us of a 1 kHz
+# cycle's 43 frames each).
+_HEADER = struct.Struct("=IBB1xB")
+_FD_LENGTH = tuple(min(n for n in CAN_FD_DLC if n >= size) for size in range(65))
+_PAD = bytes(64)
+
+
+def encode(msg: can.Message) -> bytes:
+    """msg in SocketCAN's layout: 16 bytes classical, 72 FD (python-can's build_can_frame, the same bytes)."""
+    can_id = msg.arbitration_id
+    if msg.is_extended_id:
+        can_id |= CAN_EFF_FLAG
+    if msg.is_remote_frame:
+        can_id |= CAN_RTR_FLAG
+    if msg.is_error_frame:
+        can_id |= CAN_ERR_FLAG
+    data = bytes(msg.data)
+    flags = CANFD_FDF if msg.is_fd else 0
+    if msg.bitrate_switch:
+        flags |= CANFD_BRS
+    if msg.error_state_indicator:
+        flags |= CANFD_ESI
+    length = msg.dlc if msg.is_remote_frame else _FD_LENGTH[len(data)]
+    room = 64 if msg.is_fd else 8
+    return _HEADER.pack(can_id, length, flags, msg.dlc) + data + _PAD[: room - len(data)]
+
+
+def decode(frame: bytes, channel: str) -> can.Message:
+    """A received frame (SocketCAN layout) as a can.Message, stamped now (python-can's dissect_can_frame's reading)."""
+    can_id, length, flags, len8_dlc = _HEADER.unpack_from(frame)
+    fd = len(frame) == CANFD_MTU
+    if length > 64 or _FD_LENGTH[length] != length:
+        length = _FD_LENGTH[min(length, 64)]
+    dlc = length
+    if not fd:
+        flags = 0
+        if length == 8 and 8 < len8_dlc <= 15:
+            dlc = len8_dlc
     extended = bool(can_id & CAN_EFF_FLAG)
     return can.Message(
         timestamp=time.time(),
@@ -93,11 +132,11 @@ def _message(frame: bytes, channel: str) -> can.Message:
         is_extended_id=extended,
         is_remote_frame=bool(can_id & CAN_RTR_FLAG),
         is_error_frame=bool(can_id & CAN_ERR_FLAG),
-        is_fd=len(frame) == CANFD_MTU,
+        is_fd=fd,
         bitrate_switch=bool(flags & CANFD_BRS),
         error_state_indicator=bool(flags & CANFD_ESI),
         dlc=dlc,
-        data=data,
+        data=frame[8 : 8 + length],
         channel=channel,
         is_rx=True,
     )
@@ -165,7 +204,8 @@ class UnixCanBus(can.BusABC):
         BusABC's recv (which matches them)."""
         if self._filters is not None:
             return super().recv(timeout)
-        return self._recv_internal(timeout)[0]
+        self._check_if_open()
+        return self._host_receive(timeout) if self.host else self._client_receive(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_if_open()
@@ -194,7 +234,7 @@ class UnixCanBus(can.BusABC):
                 frame = b""
                 log.warning("%s: %s", self.channel_info, exc)
             if frame:
-                return _message(frame, self.channel)
+                return decode(frame, self.channel)
             self._peer_gone = True
             log.warning("%s: the host closed the channel", self.channel_info)
 
@@ -236,7 +276,7 @@ class UnixCanBus(can.BusABC):
             self._drop_client(fd)
             return
         self._deliver(frame, skip=fd)
-        self._inbox.append(_message(frame, self.channel))
+        self._inbox.append(decode(frame, self.channel))
 
     def _drop_client(self, fd: int) -> None:
         self._epoll.unregister(fd)
@@ -248,7 +288,7 @@ class UnixCanBus(can.BusABC):
         for room in its socket; can.CanOperationError if there is none, or the host is gone); from the host, to
         every client with room for it (others drop it)."""
         self._check_if_open()
-        frame = build_can_frame(msg)
+        frame = encode(msg)
         if self.host:
             self._deliver(frame, skip=-1)
             return

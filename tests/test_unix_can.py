@@ -13,9 +13,10 @@ import time
 import can
 import canopen
 import pytest
+from can.interfaces.socketcan.socketcan import build_can_frame, dissect_can_frame
 
 from hw_bridge.pdo import DRIVE_EDS
-from hw_bridge.unix_can import SOCKET_DIR_ENV, UnixCanBus, channel_path
+from hw_bridge.unix_can import SOCKET_DIR_ENV, UnixCanBus, channel_path, decode, encode
 
 CHANNEL = "test_bus"
 
@@ -72,6 +73,23 @@ FRAMES = (
 def same_frame(a: can.Message, b: can.Message) -> bool:
     fields = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_fd", "bitrate_switch", "error_state_indicator")
     return all(getattr(a, f) == getattr(b, f) for f in fields) and bytes(a.data) == bytes(b.data) and a.dlc == b.dlc
+
+
+@pytest.mark.parametrize("frame", FRAMES, ids=lambda m: f"{m.arbitration_id:X}{'fd' if m.is_fd else ''}{len(m.data)}")
+def test_the_codec_makes_and_reads_python_cans_socketcan_layout(frame):
+    wire = encode(frame)
+    assert wire == build_can_frame(frame)
+    got = decode(wire, CHANNEL)
+    _, dlc, _, data = dissect_can_frame(wire)
+    assert got.dlc == dlc and same_frame(got, frame)
+    assert bytes(got.data) == (b"" if frame.is_remote_frame else data)  # a remote frame's Message has no data
+
+
+@pytest.mark.parametrize("size", [0, 1, 7, 8, 9, 12, 13, 33, 64])
+def test_every_payload_size_pads_as_python_can_does(size):
+    msg = can.Message(arbitration_id=0x123, data=bytes(range(size)), is_fd=True, is_extended_id=False)
+    assert encode(msg) == build_can_frame(msg)
+    assert bytes(decode(encode(msg), CHANNEL).data) == dissect_can_frame(build_can_frame(msg))[3]
 
 
 @pytest.mark.parametrize("frame", FRAMES, ids=lambda m: f"{m.arbitration_id:X}{'fd' if m.is_fd else ''}{len(m.data)}")
