@@ -161,15 +161,17 @@ class CanMaster(Backend):
             for name, link in self.links.items()
         ]
         n = len(joints)
-        # Decoded feedback, bus units, written by the notifier threads.
-        self._position = np.zeros(n)
-        self._velocity = np.zeros(n)
-        self._torque = np.zeros(n)
+        # Decoded feedback, bus units, written by the frames' handlers on the cycle's thread (lists: a handler
+        # per frame, 27 a cycle, writes single items, which lists take faster than arrays).
+        self._position = [0] * n
+        self._velocity = [0] * n
+        self._torque = [0] * n
         self._state = [State.NOT_READY_TO_SWITCH_ON] * n
         self._imu = np.zeros(10)
         self._imu[0] = 1 / QUAT_LSB
-        self._seen = np.zeros((n, 2), bool)
-        self._imu_seen = np.zeros(3, bool)
+        self._seen_tpdo1 = [False] * n  # this cycle's frames in, per drive
+        self._seen_tpdo2 = [False] * n
+        self._imu_seen = [False] * 3
         bus_names = list(self.links)
         self._bus_of = [bus_names.index(j.bus) for j in joints]
         self._imu_bus = bus_names.index(topology.imu.bus)
@@ -224,7 +226,7 @@ class CanMaster(Backend):
             self._started = True
             self.write(DriveCommand(torque=np.zeros(len(self.names)), enable=np.zeros(len(self.names), bool)))
             if self.incomplete:
-                missing = [self.names[i] for i in range(len(self.names)) if not self._seen[i].all()]
+                missing = [name for name, got in zip(self.names, self._seen(), strict=True) if not got]
                 raise BridgeError(f"no feedback at start from {', '.join(missing) or 'the IMU'}")
         except BaseException:
             self.stop()
@@ -356,8 +358,9 @@ class CanMaster(Backend):
         with self._lock:
             reset = self._reset.copy()
             self._reset[:] = False
-        self._seen[:] = faulted[:, None]  # a faulted drive's feedback is not waited for
-        self._imu_seen[:] = False
+        waived = faulted.tolist()  # a faulted drive's feedback is not waited for
+        self._seen_tpdo1, self._seen_tpdo2 = waived, list(waived)
+        self._imu_seen = [False] * 3
         pending = list(self._expected)
         for i in np.flatnonzero(faulted):
             pending[self._bus_of[i]] -= 2
@@ -395,13 +398,17 @@ class CanMaster(Backend):
         self._check_liveness()
         self._feedback = self._make_feedback()
 
+    def _seen(self) -> list[bool]:
+        """Per drive: both its TPDOs of this cycle are in (or it is faulted: not waited for)."""
+        return [a and b for a, b in zip(self._seen_tpdo1, self._seen_tpdo2, strict=True)]
+
     def _check_liveness(self) -> None:
         with self._lock:  # against fault_reset
-            got = self._seen.all(axis=1)
+            got = np.array(self._seen())
             self._missing = np.where(got, 0, self._missing + 1)
             lost = (self._missing >= self.topology.feedback_timeout_cycles) & (self._faults == 0)
             self._faults[lost] = LIVENESS_FAULT
-            self._imu_missing = 0 if self._imu_seen.all() else self._imu_missing + 1
+            self._imu_missing = 0 if all(self._imu_seen) else self._imu_missing + 1
 
     def _make_feedback(self) -> BusFeedback:
         s = self.scaling
@@ -428,8 +435,8 @@ class CanMaster(Backend):
             self._plan[self._bus_of[i]][0].counter.count_malformed()
             return
         self._position[i], self._velocity[i] = self._tpdo1.unpack(data)
-        if not self._seen[i, 0]:
-            self._seen[i, 0] = True
+        if not self._seen_tpdo1[i]:
+            self._seen_tpdo1[i] = True
             self._pending[self._bus_of[i]] -= 1
 
     def _on_tpdo2(self, i: int, data: bytearray) -> None:
@@ -444,8 +451,8 @@ class CanMaster(Backend):
             link.counter.count_malformed()
             return
         self._torque[i] = torque
-        if not self._seen[i, 1]:
-            self._seen[i, 1] = True
+        if not self._seen_tpdo2[i]:
+            self._seen_tpdo2[i] = True
             self._pending[self._bus_of[i]] -= 1
 
     def _on_imu(self, k: int, codec: PdoCodec, data: bytearray) -> None:
