@@ -1,9 +1,10 @@
 """Worst-case CAN bus load of a topology's cyclic traffic, per bus and control cycle.
 
-Per cycle each bus carries SYNC, every drive's RPDO1/TPDO1/TPDO2, the IMU's TPDO1..3 on its bus,
-and the master's heartbeat amortised over its period. SDO, NMT and EMCY are acyclic and not
-counted: the margin under WARN_LOAD is theirs. Frame times are worst case (maximal bit stuffing,
-11-bit identifiers); the load is the sum over a cycle divided by the control period.
+Per cycle each bus carries SYNC, every drive's RPDO1 and TPDO1 (and TPDO2 on a classical bus),
+the IMU's TPDO1..3 on its bus, and the master's heartbeat amortised over its period. SDO, NMT and
+EMCY are acyclic and not counted: the margin under WARN_LOAD is theirs. Frame times are worst case
+(maximal bit stuffing, 11-bit identifiers); the load is the sum over a cycle divided by the control
+period.
 
 `load_topology` never checks load, so that tools can still read and show an overloaded file;
 the bridge calls `load_checked_topology` (= load_topology + check_bus_load).
@@ -17,11 +18,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hw_bridge.errors import BusLoadError
-from hw_bridge.pdo import DRIVE_RPDO1, DRIVE_TPDO1, DRIVE_TPDO2, IMU_TPDO1, IMU_TPDO2, IMU_TPDO3
+from hw_bridge.pdo import DRIVE_RPDO1, DRIVE_TPDO1, DRIVE_TPDO2, DRIVE_TPDO_FD, IMU_TPDO1, IMU_TPDO2, IMU_TPDO3
 from hw_bridge.topology import BusSpec, Topology, load_topology
 
 # PDO payloads, bytes: the default mappings of hw_bridge/PROTOCOL.md, as the codecs pack them.
 DRIVE_PDO_BYTES = {"RPDO1": DRIVE_RPDO1.size, "TPDO1": DRIVE_TPDO1.size, "TPDO2": DRIVE_TPDO2.size}
+DRIVE_FD_PDO_BYTES = {"RPDO1": DRIVE_RPDO1.size, "TPDO1": DRIVE_TPDO_FD.size}  # on an FD bus (hw_bridge.master)
 IMU_PDO_BYTES = {"TPDO1": IMU_TPDO1.size, "TPDO2": IMU_TPDO2.size, "TPDO3": IMU_TPDO3.size}
 SYNC_BYTES = 0  # classical frame, also on an FD bus
 HEARTBEAT_BYTES = 1  # NMT state, classical frame
@@ -99,7 +101,8 @@ def cycle_frames(topology: Topology, bus_name: str) -> tuple[Frame, ...]:
     heartbeats = topology.period_s / (topology.master_heartbeat_ms / 1000)
     frames = [Frame("SYNC", SYNC_BYTES, False, 1.0), Frame("heartbeat master", HEARTBEAT_BYTES, False, heartbeats)]
     for joint in topology.joints_on(bus_name):
-        frames += (Frame(f"{pdo} {joint.name}", size, bus.fd, 1.0) for pdo, size in DRIVE_PDO_BYTES.items())
+        pdos = DRIVE_FD_PDO_BYTES if bus.fd else DRIVE_PDO_BYTES
+        frames += (Frame(f"{pdo} {joint.name}", size, bus.fd, 1.0) for pdo, size in pdos.items())
     if topology.imu.bus == bus_name:
         frames += (Frame(f"{pdo} imu", size, bus.fd, 1.0) for pdo, size in IMU_PDO_BYTES.items())
     return tuple(frames)

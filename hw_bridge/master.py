@@ -6,7 +6,8 @@ cyclic synchronous torque, 0x6076 rated torque, 0x6072 max torque, 0x1016 the
 master's heartbeat, 0x6007 quick stop on its loss), the master's heartbeat, NMT
 operational. The cycle is hand-encoded (hw_bridge.pdo codecs): per bus, every
 drive's RPDO1 then a SYNC; the stand-in or the real drives answer with their
-TPDOs. After bring-up the master receives on its own thread (no notifier
+TPDOs (on a CAN FD bus one 12-byte TPDO per drive, CANopen FD; on a classical
+bus TPDO1 and TPDO2). After bring-up the master receives on its own thread (no notifier
 threads, so no thread hand-off in the 1 kHz path; EMCY and SDO frames are
 dispatched there too), and `write` returns when all of a cycle's feedback is
 in, or when `feedback_wait_s` has passed.
@@ -53,6 +54,7 @@ from hw_bridge.pdo import (
     DRIVE_RPDO1,
     DRIVE_TPDO1,
     DRIVE_TPDO2,
+    DRIVE_TPDO_FD,
     IMU_EDS,
     IMU_LSB,
     IMU_TPDO1,
@@ -153,7 +155,7 @@ class CanMaster(Backend):
         self.links = {b.name: BusLink(b) for b in topology.buses}
         self.scaling = JointScaling.from_joints(topology.joints)
         self._rpdo = PdoCodec(DRIVE_RPDO1)
-        self._tpdo1, self._tpdo2 = PdoCodec(DRIVE_TPDO1), PdoCodec(DRIVE_TPDO2)
+        self._tpdo1, self._tpdo2, self._tpdo_fd = PdoCodec(DRIVE_TPDO1), PdoCodec(DRIVE_TPDO2), PdoCodec(DRIVE_TPDO_FD)
         self._imu_codecs = (PdoCodec(IMU_TPDO1), PdoCodec(IMU_TPDO2), PdoCodec(IMU_TPDO3))
         # Per bus: (send_pdo, [(drive index, RPDO COB-ID)]) for the cycle.
         self._plan = [
@@ -175,8 +177,14 @@ class CanMaster(Backend):
         bus_names = list(self.links)
         self._bus_of = [bus_names.index(j.bus) for j in joints]
         self._imu_bus = bus_names.index(topology.imu.bus)
-        # Frames each bus answers a cycle: two TPDOs per drive, three for the IMU.
-        self._expected = [2 * sum(j.bus == b for j in joints) + 3 * (b == topology.imu.bus) for b in bus_names]
+        # Frames each drive answers a cycle: its one FD TPDO on an FD bus, else TPDO1 and TPDO2; per bus, with
+        # the IMU's three.
+        self._fd = [topology.bus(j.bus).fd for j in joints]
+        self._drive_frames = [1 if fd else 2 for fd in self._fd]
+        self._expected = [
+            sum(k for j, k in zip(joints, self._drive_frames, strict=True) if j.bus == b) + 3 * (b == topology.imu.bus)
+            for b in bus_names
+        ]
         self._pending = list(self._expected)  # frames still expected this cycle, per bus
         self._lock = threading.Lock()  # the operator's requests (other threads) against the cycle
         # Safety state.
@@ -264,6 +272,8 @@ class CanMaster(Backend):
         if index is None:
             for k, codec in enumerate(self._imu_codecs):
                 link.subscribe(tpdo_cob_id(k + 1, node_id), lambda _c, d, _t, k=k, c=codec: self._on_imu(k, c, d))
+        elif link.spec.fd:
+            link.subscribe(tpdo_cob_id(1, node_id), lambda _c, d, _t, i=index: self._on_tpdo_fd(i, d))
         else:
             link.subscribe(tpdo_cob_id(1, node_id), lambda _c, d, _t, i=index: self._on_tpdo1(i, d))
             link.subscribe(tpdo_cob_id(2, node_id), lambda _c, d, _t, i=index: self._on_tpdo2(i, d))
@@ -275,8 +285,12 @@ class CanMaster(Backend):
         if device & 0xFFFF != CIA402_PROFILE:
             raise BridgeError(f"node {j.node_id} ({j.name}): device type 0x{device:08X} is not a CiA 402 drive")
         _configure_pdo(node, 0x1400, 0x1600, rpdo_cob_id(1, j.node_id), DRIVE_RPDO1)
-        _configure_pdo(node, 0x1800, 0x1A00, tpdo_cob_id(1, j.node_id), DRIVE_TPDO1)
-        _configure_pdo(node, 0x1801, 0x1A01, tpdo_cob_id(2, j.node_id), DRIVE_TPDO2)
+        if self._fd[i]:  # CANopen FD: the whole feedback in TPDO1, TPDO2 off
+            _configure_pdo(node, 0x1800, 0x1A00, tpdo_cob_id(1, j.node_id), DRIVE_TPDO_FD)
+            node.sdo[0x1801][1].raw = tpdo_cob_id(2, j.node_id) | PDO_NOT_VALID
+        else:
+            _configure_pdo(node, 0x1800, 0x1A00, tpdo_cob_id(1, j.node_id), DRIVE_TPDO1)
+            _configure_pdo(node, 0x1801, 0x1A01, tpdo_cob_id(2, j.node_id), DRIVE_TPDO2)
         node.sdo[0x6060].raw = CYCLIC_SYNCHRONOUS_TORQUE
         if node.sdo[0x6061].raw != CYCLIC_SYNCHRONOUS_TORQUE:
             raise BridgeError(f"node {j.node_id} ({j.name}): did not enter cyclic synchronous torque mode")
@@ -362,8 +376,8 @@ class CanMaster(Backend):
         self._seen_tpdo1, self._seen_tpdo2 = waived, list(waived)
         self._imu_seen = [False] * 3
         pending = list(self._expected)
-        for i in np.flatnonzero(faulted):
-            pending[self._bus_of[i]] -= 2
+        for i in np.flatnonzero(faulted).tolist():
+            pending[self._bus_of[i]] -= self._drive_frames[i]
         self._pending = pending
         targets = np.where(self._quick_stop, 2, np.where(drive_on, 0, 1)).tolist()  # index into _TARGETS
         words = [
@@ -453,6 +467,22 @@ class CanMaster(Backend):
         self._torque[i] = torque
         if not self._seen_tpdo2[i]:
             self._seen_tpdo2[i] = True
+            self._pending[self._bus_of[i]] -= 1
+
+    def _on_tpdo_fd(self, i: int, data: bytearray) -> None:
+        link = self._plan[self._bus_of[i]][0]
+        if len(data) != self._tpdo_fd.size:
+            link.counter.count_malformed()
+            return
+        position, velocity, word, torque = self._tpdo_fd.unpack(data)
+        try:
+            self._state[i] = state_of(word)
+        except ProtocolError:
+            link.counter.count_malformed()
+            return
+        self._position[i], self._velocity[i], self._torque[i] = position, velocity, torque
+        if not self._seen_tpdo1[i]:
+            self._seen_tpdo1[i] = self._seen_tpdo2[i] = True
             self._pending[self._bus_of[i]] -= 1
 
     def _on_imu(self, k: int, codec: PdoCodec, data: bytearray) -> None:

@@ -93,16 +93,25 @@ class MappedObject:
         return (self.index << 16) | (self.subindex << 8) | self.bits
 
 
+FD_PAYLOADS = (12, 16, 20, 24, 32, 48, 64)  # the CAN FD frame lengths beyond a classical frame's 8 bytes
+
+
 @dataclass(frozen=True)
 class PdoMapping:
-    """The objects of one PDO, in frame order; at most 8 bytes (classical CAN)."""
+    """The objects of one PDO, in frame order: 1..8 bytes (any CAN frame), or a CAN FD frame's length beyond
+    (12, 16, 20, 24, 32, 48 or 64 bytes: CANopen FD, only on an FD bus)."""
 
     name: str
     entries: tuple[MappedObject, ...]
 
     def __post_init__(self) -> None:
-        if not 0 < self.size <= 8:
-            raise ProtocolError(f"{self.name} size", self.size, "1..8 bytes")
+        if not (0 < self.size <= 8 or self.size in FD_PAYLOADS):
+            raise ProtocolError(f"{self.name} size", self.size, f"1..8 bytes, or on CAN FD {FD_PAYLOADS} bytes")
+
+    @property
+    def fd_only(self) -> bool:
+        """Whether only a CAN FD frame carries it (over 8 bytes)."""
+        return self.size > 8
 
     @property
     def size(self) -> int:
@@ -177,6 +186,9 @@ IMU_ACCELERATION = tuple(MappedObject(0x2102, i + 1, 16, True, f"acceleration {c
 DRIVE_RPDO1 = PdoMapping("drive RPDO1", (CONTROLWORD, TARGET_TORQUE))
 DRIVE_TPDO1 = PdoMapping("drive TPDO1", (POSITION_ACTUAL, VELOCITY_ACTUAL))
 DRIVE_TPDO2 = PdoMapping("drive TPDO2", (STATUSWORD, TORQUE_ACTUAL))
+# On a CAN FD bus the master maps a drive's whole feedback into TPDO1 (12 bytes) and leaves TPDO2 off: half
+# the frames of a cycle's feedback, each of which costs the master more than its bytes do.
+DRIVE_TPDO_FD = PdoMapping("drive TPDO1 (FD)", (POSITION_ACTUAL, VELOCITY_ACTUAL, STATUSWORD, TORQUE_ACTUAL))
 IMU_TPDO1 = PdoMapping("IMU TPDO1", IMU_QUATERNION)
 IMU_TPDO2 = PdoMapping("IMU TPDO2", IMU_ANGULAR_RATE)
 IMU_TPDO3 = PdoMapping("IMU TPDO3", IMU_ACCELERATION)

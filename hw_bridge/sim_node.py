@@ -189,9 +189,12 @@ class SimulatedNode:
             raise SdoAbortedError(ABORT_STATE)
         values = [self.node.sdo[index][k].raw for k in range(1, count + 1)]
         try:
-            pdo.set_mapping(PdoMapping.from_mapping_values(f"0x{index:04X}", values, known) if count else None)
+            mapping = PdoMapping.from_mapping_values(f"0x{index:04X}", values, known) if count else None
         except ProtocolError as exc:
             raise SdoAbortedError(ABORT_PDO_LENGTH if exc.what.endswith("size") else ABORT_NOT_MAPPABLE) from None
+        if mapping is not None and mapping.fd_only and not self.link.spec.fd:
+            raise SdoAbortedError(ABORT_PDO_LENGTH)  # over 8 bytes: a CAN FD frame, and this bus is classical
+        pdo.set_mapping(mapping)
 
     def _load_pdo(self, pdo: Pdo, comm: int, mapping: int, known: Mapping[Address, MappedObject]) -> None:
         cob = self.node.sdo[comm][1].raw

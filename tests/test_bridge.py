@@ -189,7 +189,12 @@ def test_malformed_oversized_and_unknown_frames_are_counted_and_ignored_on_both_
             can.Message(arbitration_id=rpdo_cob_id(1, hip.node_id), data=b"\x0f\x00\x10", is_extended_id=False),
             can.Message(arbitration_id=rpdo_cob_id(1, hip.node_id), data=bytes(64), is_fd=True, is_extended_id=False),
             can.Message(arbitration_id=tpdo_cob_id(1, hip.node_id), data=b"\x01", is_extended_id=False),
-            can.Message(arbitration_id=tpdo_cob_id(2, hip.node_id), data=b"\xff\xff\x00\x00", is_extended_id=False),
+            can.Message(  # a whole FD TPDO1 whose statusword is of no state
+                arbitration_id=tpdo_cob_id(1, hip.node_id),
+                data=bytes(8) + b"\xff\xff\x00\x00",
+                is_fd=True,
+                is_extended_id=False,
+            ),
             can.Message(arbitration_id=0x555, data=b"\x00", is_extended_id=False),
             can.Message(arbitration_id=0x1ABCDEF, data=b"\x00", is_extended_id=True),
         ]
@@ -202,7 +207,7 @@ def test_malformed_oversized_and_unknown_frames_are_counted_and_ignored_on_both_
         bus.shutdown()
     assert fb.enabled.all() and not fb.fault.any(), "both sides carry on"
     assert standin.stats().malformed == 2  # the short and the oversized RPDO
-    assert master.stats().traffic.malformed == 2  # the short TPDO1 and the statusword of no state
+    assert master.stats().traffic.malformed == 2  # the short TPDO1 and the one whose statusword is of no state
     assert standin.drive("hip").machine.state is State.OPERATION_ENABLED
 
 

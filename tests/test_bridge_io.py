@@ -43,7 +43,7 @@ def test_the_recording_is_a_candump_log_that_python_can_replays(tmp_path):
     assert len(syncs) >= 4 * 20, "a SYNC per bus per cycle"
     hip = topo.joint("hip")
     feedback = [f for f in frames if f.arbitration_id == tpdo_cob_id(1, hip.node_id)]
-    assert len(feedback) >= 20 and all(f.is_fd and len(f.data) == 8 for f in feedback)
+    assert len(feedback) >= 20 and all(f.is_fd and len(f.data) == 12 for f in feedback), "CANopen FD: one TPDO"
     assert any(0x600 <= f.arbitration_id < 0x680 for f in frames), "the SDO bring-up is in it"
     # Replay with python-can's player machinery onto a fresh virtual channel.
     with can.Bus(interface="virtual", channel="replay") as out, can.Bus(interface="virtual", channel="replay") as inp:

@@ -60,14 +60,14 @@ def test_presets_fit_under_80_percent(name, recwarn):
     print(format_bus_loads(loads))
     assert not [w for w in recwarn if issubclass(w.category, BusLoadWarning)]
     # The real preset's master heartbeat (65 bits) comes every 20 ms, the simulated ones' every 50 ms.
-    expected = {"base": 68.1, "torso": 67.3, "upper_arm": 52.0, "wrist": 36.6}
+    expected = {"base": 56.0, "torso": 51.1, "upper_arm": 39.8, "wrist": 28.5}
     if name != "real":
-        expected = {"base": 68.0, "torso": 67.2, "upper_arm": 51.8, "wrist": 36.4}
+        expected = {"base": 55.8, "torso": 50.9, "upper_arm": 39.6, "wrist": 28.3}
     assert {b.bus: round(100 * b.load, 1) for b in loads} == expected
     base = loads[0]
-    # SYNC + 3 drives x 3 PDOs + IMU x 3 PDOs; the heartbeat amortised.
-    assert base.frames_per_cycle == 13
-    assert len(base.frames) == 14
+    # SYNC + 3 drives x 2 PDOs (RPDO1, the FD TPDO1) + IMU x 3 PDOs; the heartbeat amortised.
+    assert base.frames_per_cycle == 10
+    assert len(base.frames) == 11
     assert load_checked_topology(name) == load_topology(name)
 
 
@@ -128,7 +128,7 @@ def test_a_tight_bus_warns(tmp_path):
 def test_cli_prints_every_bus(capsys):
     assert main(["bus-load"]) == 0
     out = capsys.readouterr().out
-    for name in ("base", "torso", "upper_arm", "wrist", "dreamer_unix:dreamer_base", "FD 1M/5M", "68.0"):
+    for name in ("base", "torso", "upper_arm", "wrist", "dreamer_unix:dreamer_base", "FD 1M/5M", "55.8"):
         assert name in out
     assert main(["bus-load", "real"]) == 0
     assert "socketcan:can3" in capsys.readouterr().out

@@ -14,6 +14,7 @@ from hw_bridge.pdo import (
     DRIVE_RX_OBJECTS,
     DRIVE_TPDO1,
     DRIVE_TPDO2,
+    DRIVE_TPDO_FD,
     DRIVE_TX_OBJECTS,
     GYRO_LSB,
     IMU_TPDO1,
@@ -138,8 +139,11 @@ def test_from_mapping_values_rejects_unknown_objects() -> None:
         PdoMapping.from_mapping_values("RPDO1", [0x60640020], DRIVE_RX_OBJECTS)
     with pytest.raises(ProtocolError, match="0x60400020"):  # known object, wrong length
         PdoMapping.from_mapping_values("RPDO1", [0x60400020], DRIVE_RX_OBJECTS)
-    with pytest.raises(ProtocolError, match="size"):  # 12 bytes
-        PdoMapping.from_mapping_values("TPDO1", [0x60640020, 0x606C0020, 0x60640020], DRIVE_TX_OBJECTS)
+    with pytest.raises(ProtocolError, match="size"):  # 10 bytes: no CAN frame has that length
+        PdoMapping.from_mapping_values("TPDO1", [0x60640020, 0x606C0020, 0x60410010], DRIVE_TX_OBJECTS)
+    fd = PdoMapping.from_mapping_values("TPDO1", [0x60640020, 0x606C0020, 0x60410010, 0x60770010], DRIVE_TX_OBJECTS)
+    assert fd.size == 12 and fd.fd_only and fd.entries == DRIVE_TPDO_FD.entries, "12 bytes: a CAN FD frame"
+    assert not DRIVE_TPDO1.fd_only
     with pytest.raises(ProtocolError, match="size"):  # nothing mapped
         PdoMapping.from_mapping_values("TPDO1", [], DRIVE_TX_OBJECTS)
     with pytest.raises(ProtocolError, match="bits"):

@@ -3,6 +3,7 @@ from the EDS files, canopen's SDO, NMT and EMCY consumers), never the project's 
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import can
@@ -12,7 +13,7 @@ from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from hw_bridge.pdo import DRIVE_EDS, IMU_EDS, MASTER_NODE_ID, SYNC_COB_ID, heartbeat_cob_id, tpdo_cob_id
-from hw_bridge.sim_node import ABORT_VALUE_RANGE
+from hw_bridge.sim_node import ABORT_PDO_LENGTH, ABORT_VALUE_RANGE
 from hw_bridge.standin import SYNC_LOST_S, StandIn, world_for
 from tests.bridge_fixtures import private_topology, tap, wait_until
 
@@ -221,3 +222,28 @@ def test_every_bus_is_served_whether_or_not_the_others_are_clocked():
             beats[hip.bus].stop()
         finally:
             other.disconnect()
+
+
+def test_a_drive_takes_a_pdo_over_8_bytes_on_a_can_fd_bus_only():
+    """CANopen FD: the master's 12-byte TPDO1 (the whole feedback); a classical bus's drive refuses it."""
+    mapping = [0x60640020, 0x606C0020, 0x60410010, 0x60770010]  # position, velocity, statusword, torque
+
+    def remap(bench: Bench) -> None:
+        hip = bench.node(bench.topology.joint("hip").node_id, DRIVE_EDS)
+        hip.nmt.state = "PRE-OPERATIONAL"
+        hip.sdo[0x1A00][0].raw = 0
+        for k, value in enumerate(mapping, start=1):
+            hip.sdo[0x1A00][k].raw = value
+        hip.sdo[0x1A00][0].raw = len(mapping)
+
+    with Bench("torso") as bench:  # the sim preset's buses are CAN FD
+        remap(bench)
+    classical = Bench("torso")
+    classical.topology = dataclasses.replace(
+        classical.topology,
+        buses=tuple(dataclasses.replace(b, fd=False, data_bitrate=None) for b in classical.topology.buses),
+    )
+    classical.standin = StandIn(classical.topology, world_for(classical.topology, "flat"))
+    with classical, pytest.raises(SdoAbortedError) as err:
+        remap(classical)
+    assert err.value.code == ABORT_PDO_LENGTH
