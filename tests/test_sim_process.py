@@ -130,3 +130,24 @@ def test_a_session_on_the_sim_link_sees_the_standin_process_world_and_pulls_its_
         x_before = session.world.truth().qpos[0]
         session.switch_link("direct")
         assert session.world.truth().qpos[0] == pytest.approx(x_before, abs=0.01), "the robot stays where it was"
+
+
+def test_a_session_joins_a_standin_someone_started_by_hand():
+    """`workstation simulate --topology sim` beside the workstation: the session uses it, as it would a robot."""
+    command = [sys.executable, "-m", "workstation.cli", "simulate", "--topology", "sim", "--scene", "flat"]
+    by_hand = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+    try:
+        while not by_hand.stdout.readline().startswith("stand-in up"):
+            assert by_hand.poll() is None, "simulate exited"
+        with Session("flat", "sim", paced=True) as session:
+            info = session.info()
+            assert info.path == "bridge (sim topology, a stand-in another process runs)"
+            assert not info.simulated and session.world is None, "its world is not this workstation's to show"
+            session.start()
+            s = session.status_box.wait(lambda s: s.ticks > 100, 10.0)
+            assert s is not None and not s.drive_fault.any()
+        assert by_hand.poll() is None, "the session leaves the robot it did not start running"
+    finally:
+        by_hand.send_signal(signal.SIGINT)
+        assert by_hand.wait(10) == 0
+        by_hand.stdout.close()
