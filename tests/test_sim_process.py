@@ -151,3 +151,12 @@ def test_a_session_joins_a_standin_someone_started_by_hand():
         by_hand.send_signal(signal.SIGINT)
         assert by_hand.wait(10) == 0
         by_hand.stdout.close()
+
+
+def test_a_standin_a_workstation_started_leaves_ctrl_c_to_it():
+    """Ctrl-C in the terminal reaches every process of it: the workstation disables the drives, then stops it."""
+    with SimProcess("sim", "flat") as sim:
+        sim.process.send_signal(signal.SIGINT)
+        time.sleep(0.5)
+        assert sim.alive, "it still serves until the workstation stops it"
+    assert sim.process.returncode == 0, "stopped by SIGTERM, cleanly"

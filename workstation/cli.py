@@ -95,8 +95,11 @@ def _simulate(args: argparse.Namespace) -> int:
         world.place_base(args.start_x)
     if args.truth:
         truth.write(world.truth())
-    # SIGTERM (the workstation stopping it) ends the run as Ctrl-C does.
+    # SIGTERM (the workstation stopping it) ends the run as Ctrl-C does. Started by a workstation, it leaves
+    # Ctrl-C to that workstation (the whole terminal gets it), which disables the drives first, then stops it.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    if parent is not None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     # The serving thread just below the control loop's priority: a simulated robot is hardware, not preempted by
     # the browser's process.
     priority = REALTIME_PRIORITY - 1
