@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import NamedTuple, Protocol
 
 import mujoco
@@ -39,7 +40,8 @@ class ImuNoise:
 class WorldTruth(NamedTuple):
     """The simulation's ground truth at one instant (what no bus carries): time_s s; qpos (nq,) and qvel (nv,)
     MuJoCo's state; wheel_load (3,) N each wheel's normal force; hand_position (3,) m and hand_velocity (3,)
-    m/s of the hand site, world axes."""
+    m/s of the hand site, world axes; wheel_slip (3,) m/s along each wheel's rolling direction;
+    biarticular_error rad, |q_thorax - q_hip|."""
 
     time_s: float
     qpos: np.ndarray
@@ -47,10 +49,16 @@ class WorldTruth(NamedTuple):
     wheel_load: np.ndarray
     hand_position: np.ndarray
     hand_velocity: np.ndarray
+    wheel_slip: np.ndarray
+    biarticular_error: float
 
 
 class WorldView(Protocol):
-    """What the workstation reads of a simulated world and does to it, in this process or another's."""
+    """What the workstation reads of a simulated world and does to it, in this process or another's: its
+    scene's MuJoCo model and file, its truth, the force on its hand."""
+
+    model: mujoco.MjModel
+    scene_path: Path
 
     def truth(self) -> WorldTruth:
         """The ground truth now."""
@@ -171,6 +179,8 @@ class SimWorld:
             self._normal_forces.copy(),
             self.hand_position(),
             self.hand_velocity(),
+            self.wheel_slip(),
+            self.biarticular_error(),
         )
 
     def restore(self, truth: WorldTruth) -> None:

@@ -35,6 +35,8 @@ class TruthBox(SharedBox):
             BoxField("wheel_load", 3, "each wheel's normal force, N"),
             BoxField("hand_position", 3, "the hand site, world, m"),
             BoxField("hand_velocity", 3, "the hand site's velocity, world axes, m/s"),
+            BoxField("wheel_slip", 3, "each wheel's slip along its rolling direction, m/s"),
+            BoxField("biarticular_error", 1, "|q_thorax - q_hip|, rad"),
         )
         super().__init__(fields, name, create, track)
 
@@ -45,6 +47,7 @@ class TruthBox(SharedBox):
         view("qpos")[:], view("qvel")[:] = truth.qpos, truth.qvel
         view("wheel_load")[:] = truth.wheel_load
         view("hand_position")[:], view("hand_velocity")[:] = truth.hand_position, truth.hand_velocity
+        view("wheel_slip")[:], view("biarticular_error")[0] = truth.wheel_slip, truth.biarticular_error
         self.publish()
 
     def truth(self, timeout_s: float = 0.05) -> WorldTruth | None:
@@ -52,7 +55,9 @@ class TruthBox(SharedBox):
         s = self.read(timeout_s)
         if s is None:
             return None
-        return WorldTruth(s.time, s.qpos, s.qvel, s.wheel_load, s.hand_position, s.hand_velocity)
+        return WorldTruth(
+            s.time, s.qpos, s.qvel, s.wheel_load, s.hand_position, s.hand_velocity, s.wheel_slip, s.biarticular_error
+        )
 
 
 class PushBox(SharedBox):
@@ -79,8 +84,8 @@ class PushBox(SharedBox):
         s = self.read()
         if s is None or not s.has_start:
             return None
-        nothing = np.zeros(3)
-        return WorldTruth(s.start_time, s.start_qpos, s.start_qvel, nothing, nothing, nothing)
+        nothing = np.zeros(3)  # only the state is carried over
+        return WorldTruth(s.start_time, s.start_qpos, s.start_qvel, nothing, nothing, nothing, nothing, 0.0)
 
     def set_hand_force(self, force: np.ndarray) -> None:
         """The force (3,) N on the hand from now on."""

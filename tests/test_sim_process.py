@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -9,6 +10,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import canopen
 import numpy as np
@@ -21,6 +23,7 @@ from hw_bridge.master import LIVENESS_FAULT, CanMaster, Group
 from hw_bridge.pdo import DRIVE_EDS
 from hw_bridge.topology import load_topology
 from hw_bridge.unix_can import SOCKET_DIR_ENV
+from workstation.scenarios import LiveScenario
 from workstation.session import Session
 from workstation.sim_process import SimProcess
 
@@ -160,3 +163,22 @@ def test_a_standin_a_workstation_started_leaves_ctrl_c_to_it():
         time.sleep(0.5)
         assert sim.alive, "it still serves until the workstation stops it"
     assert sim.process.returncode == 0, "stopped by SIGTERM, cleanly"
+
+
+def test_a_live_scenario_records_the_standin_process_world(tmp_path):
+    """The UI's Run on the sim link: the scenario reads its ground truth from the stand-in's process."""
+    with Session("flat", "sim", paced=True, out=tmp_path) as session:
+        session.start()
+        live = LiveScenario(session, tmp_path)
+        live.run_scenario("stand")
+        deadline = time.monotonic() + 15.0
+        while "stand," not in live.scenario_state()["text"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert "stand," in live.scenario_state()["text"], live.scenario_state()
+        time.sleep(0.5)
+        live.stop_scenario()
+        while not live.output_dir and time.monotonic() < deadline + 10.0:
+            time.sleep(0.05)
+        m = json.loads((Path(live.output_dir) / "metrics.json").read_text())
+    assert m["path"].startswith("bridge (sim topology, stand-in process") and m["ended"] == "stopped"
+    assert not m["tipped"] and m["min_wheel_normal_force_n"] > 100 and m["com_error_max_m"] < 0.005

@@ -84,6 +84,11 @@ class Recorder:
             columns[k][row] = v
         self._rows = row + 1
 
+    @property
+    def rows(self) -> int:
+        """How many rows were added."""
+        return self._rows
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The rows so far, one array per name (views; rows once written never change)."""
         return {k: column[: self._rows] for k, column in self._columns.items()}
@@ -113,9 +118,11 @@ class ScenarioRun:
         self._map = StateMap(self.world.model, self.cm.model)
         self.grip_force = np.zeros(3)
         self.grip_point = np.full(3, np.nan)
+        # The world's truth after the last tick, read once a tick (in this process or the stand-in's).
+        self.truth = self.world.truth()
         self._wall_start = time.perf_counter()
         self.start_monotonic = time.monotonic()  # the clock of the bridge's EMCY records
-        self._start_time = float(self.world.data.time)
+        self._start_time = self.truth.time_s
 
     @classmethod
     def headless(cls, scene: str, start_x: float = 0.0, link: LinkOptions = BRIDGE) -> ScenarioRun:
@@ -134,11 +141,11 @@ class ScenarioRun:
 
     def realtime_factor(self) -> float:
         """Simulated time per wall-clock time of the whole run (control, physics and recording)."""
-        return (float(self.world.data.time) - self._start_time) / (time.perf_counter() - self._wall_start)
+        return (self.truth.time_s - self._start_time) / (time.perf_counter() - self._wall_start)
 
     def phase(self, name: str) -> None:
         """Start the phase `name` at the simulation's time; the one before ends there."""
-        t = self.world.data.time
+        t = self.truth.time_s
         if self.phases:
             self.phases[-1].end_s = t
         self.phases.append(Phase(name, t))
@@ -146,13 +153,12 @@ class ScenarioRun:
     def truth_com_error(self) -> np.ndarray:
         """The COM task's coordinate (2,) m at MuJoCo's ground-truth state: the COM's horizontal offset from the support
         centre, heading axes (its goal is zero)."""
-        d = self.world.data
-        self._truth.update_positions(self._map.q_to_pin(d.qpos))
+        self._truth.update_positions(self._map.q_to_pin(self.truth.qpos))
         return self._truth_com.coordinate(self._truth)
 
     def base_travel(self) -> float:
         """Distance (m) along the ground from the ramp's foot to the base (0 before it)."""
-        return self.terrain.arc_length(self.terrain.ramp_start_x, float(self.world.data.qpos[0]))
+        return self.terrain.arc_length(self.terrain.ramp_start_x, float(self.truth.qpos[0]))
 
     def tick(self) -> TickReport:
         """One tick of the loop, recorded (headless)."""
@@ -161,11 +167,16 @@ class ScenarioRun:
         return report
 
     def record(self, report: TickReport) -> None:
-        """One row: the tick's report and the simulation's truth."""
-        w = self.world
+        """One row: the tick's report and the simulation's truth (read here, once a tick). A truth no newer than
+        the last row's (the stand-in's process had not published the period yet) adds no row: the rows' times
+        only ever grow."""
+        last = self.truth.time_s
+        w = self.truth = self.world.truth()
+        if self.rec.rows and w.time_s <= last:
+            return
         self.rec.add(
-            time=w.data.time,
-            qpos=w.data.qpos,
+            time=w.time_s,
+            qpos=w.qpos,
             q_est=report.q,
             v_est=report.v,
             tau=report.tau,
@@ -174,13 +185,13 @@ class ScenarioRun:
             com_error_ctrl=report.com_error,
             hand_error=report.hand_error,
             posture_error=report.posture_error,
-            hand=w.hand_position(),
+            hand=w.hand_position,
             grip=self.grip_point,
             grip_force=self.grip_force,
             hand_force=report.hand_force,
-            normal_force=w.wheel_normal_forces(),
-            slip=w.wheel_slip(),
-            biart=w.biarticular_error(),
+            normal_force=w.wheel_load,
+            slip=w.wheel_slip,
+            biart=w.biarticular_error,
             enable=report.enable,
         )
 
@@ -192,15 +203,15 @@ class ScenarioRun:
 
     def run_until(self, done: Callable[[], bool], each: Callable[[], None] | None = None) -> Script:
         """Script steps (one a tick) until done() or MAX_TIME_S; each() before every tick."""
-        while not done() and self.world.data.time < MAX_TIME_S:
+        while not done() and self.truth.time_s < MAX_TIME_S:
             if each is not None:
                 each()
             yield
 
     def wait(self, seconds: float, each: Callable[[], None] | None = None) -> Script:
         """Script steps for `seconds` of bus time."""
-        end = self.world.data.time + seconds - 1e-9
-        yield from self.run_until(lambda: self.world.data.time >= end, each)
+        end = self.truth.time_s + seconds - 1e-9
+        yield from self.run_until(lambda: self.truth.time_s >= end, each)
 
 
 # -- the scenarios ---------------------------------------------------------------
@@ -221,10 +232,10 @@ def operator(run: ScenarioRun, speed: float, mode: HandMode) -> tuple[GuidePath,
     GUIDE: the grip spring pulls the hand; GOAL: the path point is the hand goal.
     """
     world = run.world
-    hand = world.hand_position()
+    hand = run.truth.hand_position
     # The operator keeps the grip at its height over the floor under the robot;
     # a dragged goal keeps its height over the floor under itself.
-    lead = float(hand[0] - world.data.qpos[0]) if mode is HandMode.GUIDE else 0.0
+    lead = float(hand[0] - run.truth.qpos[0]) if mode is HandMode.GUIDE else 0.0
     path = GuidePath(run.terrain, hand, speed, lead=lead)
     grip = Grip()
 
@@ -232,7 +243,7 @@ def operator(run: ScenarioRun, speed: float, mode: HandMode) -> tuple[GuidePath,
         point, velocity = path.step(PERIOD_S)
         run.grip_point = point
         if mode is HandMode.GUIDE:
-            run.grip_force = grip.force(point, velocity, world.hand_position(), world.hand_velocity())
+            run.grip_force = grip.force(point, velocity, run.truth.hand_position, run.truth.hand_velocity)
             world.apply_hand_force(run.grip_force)
         else:
             run.intents.update(hand_goal=point)
@@ -547,7 +558,7 @@ class LiveScenario:
         run = self._run
         text = self._state
         if self._script is not None and run is not None and run.phases:
-            text = f"{self._name}: {run.phases[-1].name}, t = {run.world.data.time:.1f} s"
+            text = f"{self._name}: {run.phases[-1].name}, t = {run.truth.time_s:.1f} s"
         return {"text": text, "output_dir": self.output_dir}
 
     def _step(self, report: TickReport) -> None:

@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -37,9 +38,11 @@ PARENT_GONE_S = 2.0  # longer than the sim topology's heartbeat consumer time (0
 
 
 class RemoteWorld:
-    """The stand-in process's world, seen through its boxes: truth() and apply_hand_force(), as SimWorld's."""
+    """The stand-in process's world, seen through its boxes: its scene's model and file, truth() and
+    apply_hand_force(), as SimWorld's."""
 
-    def __init__(self, truth: TruthBox, push: PushBox) -> None:
+    def __init__(self, truth: TruthBox, push: PushBox, model: mujoco.MjModel, scene_path: Path) -> None:
+        self.model, self.scene_path = model, scene_path
         self._truth_box = truth
         self._push = push
         self._last: WorldTruth | None = None
@@ -75,7 +78,8 @@ class SimProcess:
 
     def start(self) -> SimProcess:
         """Start the process and wait until it serves (a WorkstationError with its last output if it does not)."""
-        model = mujoco.MjModel.from_xml_path(str(models.scene_path(self.scene)))
+        scene_path = models.scene_path(self.scene)
+        model = mujoco.MjModel.from_xml_path(str(scene_path))
         truth, push = TruthBox(model.nq, model.nv, create=True), PushBox(model.nq, model.nv, create=True)
         self._boxes = truth, push
         push.set_start(self.start_state)
@@ -89,7 +93,7 @@ class SimProcess:
         except BaseException:
             self.stop()
             raise
-        self.world = RemoteWorld(truth, push)
+        self.world = RemoteWorld(truth, push, model, scene_path)
         log.info("stand-in process %d serves %s on scene %s", self.process.pid, self.topology, self.scene)
         return self
 
