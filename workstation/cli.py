@@ -46,6 +46,13 @@ def _scenario(args: argparse.Namespace) -> int:
     return 1 if any(m["tipped"] for m in results) else 0
 
 
+def _envelope(args: argparse.Namespace) -> int:
+    from workstation.envelope import grid, quick_grid, run_envelope
+
+    rows = run_envelope(quick_grid() if args.quick else grid(), args.out)
+    return 1 if any(r.failed for r in rows) else 0
+
+
 def _bus_load(args: argparse.Namespace) -> int:
     from hw_bridge.bus_load import bus_loads, check_bus_load, format_bus_loads
     from hw_bridge.topology import load_topology
@@ -140,8 +147,8 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command line's parser: the subcommands serve, model, drive, scenario, simulate and bus-load, each with its
-    handler as `run`."""
+    """The command line's parser: the subcommands serve, model, drive, scenario, envelope, simulate and bus-load, each
+    with its handler as `run`."""
     parser = argparse.ArgumentParser(prog="workstation", description="Dreamer teleoperation workstation")
     sub = parser.add_subparsers(dest="command", required=True)
     serve = sub.add_parser("serve", help="the operator's web UI on the simulated (or real) robot, until Ctrl-C")
@@ -174,6 +181,12 @@ def build_parser() -> argparse.ArgumentParser:
     scenario.add_argument("--topology", default="sim", help="bus topology: a preset (sim, vcan, real) or a TOML file")
     scenario.add_argument("--record", type=Path, help="write the bus traffic to FILE (candump format for .log)")
     scenario.set_defaults(run=_scenario)
+    envelope = sub.add_parser(
+        "envelope", help="run the controller's envelope grid headless and print a row a case against its targets"
+    )
+    envelope.add_argument("--quick", action="store_true", help="a few cases of each kind (a minute or two)")
+    envelope.add_argument("--out", type=Path, help="write envelope.json into this folder")
+    envelope.set_defaults(run=_envelope)
     simulate = sub.add_parser(
         "simulate", help="run the MuJoCo stand-in drives on a topology's buses until stopped (Ctrl-C)"
     )

@@ -9,6 +9,7 @@ simulated world: it reads ground truth (the hand site) like a person's arm would
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,7 @@ class Grip:
 
 
 class GuidePath:
-    """A grip point moving along world x at a set speed (m/s, along the ground).
+    """A grip point moving at a set speed (m/s, along the ground), along world x or `angle` rad off it.
 
     It keeps its height over the ground under the robot, `lead` metres behind
     the grip (the hand's reach ahead of the base): an operator walking beside
@@ -40,23 +41,29 @@ class GuidePath:
     on, and does not lift it before the robot reaches the ramp.
     """
 
-    def __init__(self, terrain: Terrain, start: np.ndarray, speed: float, lead: float = 0.0) -> None:
+    def __init__(
+        self, terrain: Terrain, start: np.ndarray, speed: float, lead: float = 0.0, angle: float = 0.0
+    ) -> None:
         self.terrain = terrain
         self.start = np.array(start, dtype=float)
         self.lead = lead
         self.clearance = self.start[2] - terrain.height(self.start[0] - lead)
         self.speed = speed
-        self.x = float(self.start[0])
+        self.x, self.y = float(self.start[0]), float(self.start[1])
+        self._cos, self._sin = math.cos(angle), math.sin(angle)
         self.direction = 0  # +1 forward, -1 back, 0 still
 
     def step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Advance by dt; the grip point (3,) m and its velocity (3,) m/s."""
         before = self.point()
-        # speed is along the ground: dx = v dt cos(slope), cos(slope) = n_z
-        self.x += self.direction * self.speed * dt * self.terrain.normal(self.x - self.lead)[2]
+        # speed is along the ground: the horizontal step is v dt cos(slope), cos(slope) = n_z (the terrain
+        # slopes along x only)
+        ground = self.direction * self.speed * dt * self.terrain.normal(self.x - self.lead)[2]
+        self.x += ground * self._cos
+        self.y += ground * self._sin
         after = self.point()
         return after, (after - before) / dt
 
     def point(self) -> np.ndarray:
-        """The grip point (3,) m, world: at x, `clearance` above the ground `lead` behind it."""
-        return np.array([self.x, self.start[1], self.terrain.height(self.x - self.lead) + self.clearance])
+        """The grip point (3,) m, world: at x, y, `clearance` above the ground `lead` behind it."""
+        return np.array([self.x, self.y, self.terrain.height(self.x - self.lead) + self.clearance])

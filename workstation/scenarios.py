@@ -215,7 +215,8 @@ class ScenarioRun:
 
 
 # -- the scenarios ---------------------------------------------------------------
-def _power_up(run: ScenarioRun) -> Script:
+def power_up(run: ScenarioRun) -> Script:
+    """The operator's enable sequence: upper body at UPPER_ON_S, base at BASE_ON_S, the lead from LEAD_S."""
     run.phase("disabled")
     yield from run.wait(UPPER_ON_S)
     run.intents.update(upper_body_enabled=True)
@@ -226,8 +227,10 @@ def _power_up(run: ScenarioRun) -> Script:
     yield from run.wait(LEAD_S - BASE_ON_S)
 
 
-def operator(run: ScenarioRun, speed: float, mode: HandMode) -> tuple[GuidePath, Callable[[], None]]:
-    """A grip path starting at the hand, and the per-tick action of the operator on it.
+def operator(
+    run: ScenarioRun, speed: float, mode: HandMode, angle: float = 0.0
+) -> tuple[GuidePath, Callable[[], None]]:
+    """A grip path starting at the hand (`angle` rad off world x), and the per-tick action of the operator on it.
 
     GUIDE: the grip spring pulls the hand; GOAL: the path point is the hand goal.
     """
@@ -236,7 +239,7 @@ def operator(run: ScenarioRun, speed: float, mode: HandMode) -> tuple[GuidePath,
     # The operator keeps the grip at its height over the floor under the robot;
     # a dragged goal keeps its height over the floor under itself.
     lead = float(hand[0] - run.truth.qpos[0]) if mode is HandMode.GUIDE else 0.0
-    path = GuidePath(run.terrain, hand, speed, lead=lead)
+    path = GuidePath(run.terrain, hand, speed, lead=lead, angle=angle)
     grip = Grip()
 
     def operate() -> None:
@@ -251,9 +254,10 @@ def operator(run: ScenarioRun, speed: float, mode: HandMode) -> tuple[GuidePath,
     return path, operate
 
 
-def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> Script:
-    """Lead the hand up the ramp until the base travelled TRAVEL_M along it, pause, lead back."""
-    path, operate = operator(run, speed, mode)
+def lead_script(run: ScenarioRun, speed: float, mode: HandMode, angle: float = 0.0) -> Script:
+    """Lead the hand up the ramp (`angle` rad off its fall line) until the base travelled TRAVEL_M along it,
+    pause, lead back."""
+    path, operate = operator(run, speed, mode, angle)
     path.direction = 1
     run.phase("lead up")
     yield from run.run_until(lambda: run.base_travel() >= TRAVEL_M, operate)
@@ -271,15 +275,15 @@ def _lead(run: ScenarioRun, speed: float, mode: HandMode) -> Script:
 
 def slope_guide_script(run: ScenarioRun, speed: float) -> Script:
     """The paper's slope experiment, led by the hand."""
-    yield from _power_up(run)
-    yield from _lead(run, speed, HandMode.GUIDE)
+    yield from power_up(run)
+    yield from lead_script(run, speed, HandMode.GUIDE)
 
 
 def slope_goal_script(run: ScenarioRun, speed: float) -> Script:
     """The slope experiment with the hand's goal dragged in the world."""
     run.intents.update(hand_mode=HandMode.GOAL)
-    yield from _power_up(run)
-    yield from _lead(run, speed, HandMode.GOAL)
+    yield from power_up(run)
+    yield from lead_script(run, speed, HandMode.GOAL)
 
 
 def stand_script(run: ScenarioRun, seconds: float = 20.0) -> Script:
