@@ -63,7 +63,9 @@ VERBS = frozenset(
         "timing",
     }
 )
-USER_ERRORS = (WorkstationError, ControlError, BridgeError, ModelError, ValueError)
+# What a request can cause and its sender fix: the packages' error roots. Anything else is a bug: it ends the robot
+# process (the session closes, every drive disabled) with its traceback.
+USER_ERRORS = (WorkstationError, ControlError, BridgeError, ModelError)
 REPLY_TIMEOUT_S = 15.0  # a link switch brings every CAN node up over SDO: seconds, not milliseconds
 SHUTDOWN_S = 1.5
 
