@@ -192,6 +192,7 @@ class SimWorld:
                 f"{d.qpos.size} and {d.qvel.size}"
             )
         d.time, d.qpos[:], d.qvel[:] = truth.time_s, truth.qpos, truth.qvel
+        self.brakes.hold_here(d)  # the brakes engaged at power-up hold the restored angles, not the scene's start
         mujoco.mj_forward(self.model, self.data)
         self._normal_forces = self._contact_normal_forces()
 

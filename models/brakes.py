@@ -58,6 +58,13 @@ class DriveBrakes:
             self._model.dof_damping[dof] = nominal if enabled else nominal + self._damping
         self._enabled[joint] = enabled
 
+    def hold_here(self, data: mujoco.MjData) -> None:
+        """The engaged brakes hold their joints where `data` has them now (after its state was set from outside:
+        a lock engaged before that would pull its joint back to the old angle)."""
+        for joint, (eq, qadr) in self._locks.items():
+            if not self._enabled[joint]:
+                self._model.eq_data[eq, 0] = data.qpos[qadr] - self._model.qpos0[qadr]
+
     def set_all(self, data: mujoco.MjData, enabled: bool, joints: tuple[str, ...] = ACTUATED_JOINTS) -> None:
         """Enable or disable every drive of `joints` (all of them by default), as set_enabled does."""
         for joint in joints:

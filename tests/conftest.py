@@ -1,7 +1,10 @@
-"""Shared fixtures: the generated models, compiled once per session."""
+"""Shared fixtures: the generated models, compiled once per session; the tests' own CAN channel folder."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 import threading
 import time
 
@@ -9,8 +12,25 @@ import mujoco
 import pytest
 
 import models
+from hw_bridge.unix_can import SOCKET_DIR_ENV
 from models.controller_model import ControllerModel, build_controller_model
 from models.state_conversion import StateMap
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_can_channels():
+    """The tests' dreamer_unix channels in a folder of their own: a `workstation serve --link sim` running on the
+    same machine is never joined (nor disturbed) by a test, and a test's stand-in never by it. The stand-in
+    processes the tests start inherit the variable."""
+    folder = tempfile.mkdtemp(prefix="dcan-tests")
+    before = os.environ.get(SOCKET_DIR_ENV)
+    os.environ[SOCKET_DIR_ENV] = folder
+    yield folder
+    if before is None:
+        del os.environ[SOCKET_DIR_ENV]
+    else:
+        os.environ[SOCKET_DIR_ENV] = before
+    shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -130,9 +130,13 @@ def test_a_session_on_the_sim_link_sees_the_standin_process_world_and_pulls_its_
         assert np.median(pulls) > 5.0, "the grip pulls the hand forward"
         assert s.qpos_true[0] - x0 > 0.02, "the pull crossed over to the stand-in's process and led the base"
         session.release_grip()
+        deadline = time.monotonic() + 5.0
+        while np.linalg.norm(session.world.truth().qvel[0:2]) > 0.01 and time.monotonic() < deadline:
+            time.sleep(0.05)  # the base comes to rest
         x_before = session.world.truth().qpos[0]
         session.switch_link("direct")
-        assert session.world.truth().qpos[0] == pytest.approx(x_before, abs=0.01), "the robot stays where it was"
+        x_after = session.world.truth().qpos[0]
+        assert x_after == pytest.approx(x_before, abs=0.01), "the robot stays where it was"
 
 
 def test_a_session_joins_a_standin_someone_started_by_hand():

@@ -186,3 +186,26 @@ def test_wheel_normal_forces_are_mujocos_contact_forces_summed_per_wheel():
     mujoco.mj_forward(m, d)
     airborne = world._contact_normal_forces()
     assert airborne.dtype == np.float64 and np.array_equal(airborne, np.zeros(3))
+
+
+def test_a_restored_state_stays_where_another_world_left_it():
+    """A link switch carries the robot to a new world (SimWorld.restore): its brakes, engaged at power-up, hold the
+    restored wheel angles, not the scene's start ones."""
+    from hw_bridge.sim_world import SimWorld
+
+    moved = SimWorld("flat")
+    moved.set_enabled(np.ones(12, bool))
+    torque = np.zeros(12)
+    torque[0:3] = [3.0, -1.5, -1.5]  # the wheels roll the base away
+    for _ in range(400):
+        moved.step(torque)
+    moved.set_enabled(np.zeros(12, bool))
+    for _ in range(300):
+        moved.step(np.zeros(12))  # on its brakes: at rest
+    here = moved.truth()
+    assert np.linalg.norm(here.qpos[0:2]) > 0.02, "the base moved"
+    fresh = SimWorld("flat")  # powers up disabled, its brakes at the scene's start
+    fresh.restore(here)
+    for _ in range(300):
+        fresh.step(np.zeros(12))
+    assert np.linalg.norm(fresh.truth().qpos[0:2] - here.qpos[0:2]) < 1e-3
