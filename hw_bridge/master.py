@@ -443,44 +443,46 @@ class CanMaster(Backend):
             imu_accel=imu[7:10],
         )
 
-    # -- notifier threads -------------------------------------------------------------------------
-    def _on_tpdo1(self, i: int, data: bytearray) -> None:
-        if len(data) != self._tpdo1.size:
+    # -- the frames' handlers (on the cycle's thread) ------------------------------------------------
+    def _drive_fields(self, i: int, codec: PdoCodec, data: bytearray) -> tuple[int, ...] | None:
+        """The fields of drive i's TPDO, or None, counted as malformed, for a frame of another length."""
+        if len(data) != codec.size:
             self._plan[self._bus_of[i]][0].counter.count_malformed()
+            return None
+        return codec.unpack(data)
+
+    def _take_statusword(self, i: int, word: int) -> bool:
+        """Drive i's state from its statusword; False, counted as malformed, for a word of no state."""
+        try:
+            self._state[i] = state_of(word)
+        except ProtocolError:
+            self._plan[self._bus_of[i]][0].counter.count_malformed()
+            return False
+        return True
+
+    def _on_tpdo1(self, i: int, data: bytearray) -> None:
+        fields = self._drive_fields(i, self._tpdo1, data)
+        if fields is None:
             return
-        self._position[i], self._velocity[i] = self._tpdo1.unpack(data)
+        self._position[i], self._velocity[i] = fields
         if not self._seen_tpdo1[i]:
             self._seen_tpdo1[i] = True
             self._pending[self._bus_of[i]] -= 1
 
     def _on_tpdo2(self, i: int, data: bytearray) -> None:
-        link = self._plan[self._bus_of[i]][0]
-        if len(data) != self._tpdo2.size:
-            link.counter.count_malformed()
+        fields = self._drive_fields(i, self._tpdo2, data)
+        if fields is None or not self._take_statusword(i, fields[0]):
             return
-        word, torque = self._tpdo2.unpack(data)
-        try:
-            self._state[i] = state_of(word)
-        except ProtocolError:
-            link.counter.count_malformed()
-            return
-        self._torque[i] = torque
+        self._torque[i] = fields[1]
         if not self._seen_tpdo2[i]:
             self._seen_tpdo2[i] = True
             self._pending[self._bus_of[i]] -= 1
 
     def _on_tpdo_fd(self, i: int, data: bytearray) -> None:
-        link = self._plan[self._bus_of[i]][0]
-        if len(data) != self._tpdo_fd.size:
-            link.counter.count_malformed()
+        fields = self._drive_fields(i, self._tpdo_fd, data)
+        if fields is None or not self._take_statusword(i, fields[2]):
             return
-        position, velocity, word, torque = self._tpdo_fd.unpack(data)
-        try:
-            self._state[i] = state_of(word)
-        except ProtocolError:
-            link.counter.count_malformed()
-            return
-        self._position[i], self._velocity[i], self._torque[i] = position, velocity, torque
+        self._position[i], self._velocity[i], _, self._torque[i] = fields
         if not self._seen_tpdo1[i]:
             self._seen_tpdo1[i] = self._seen_tpdo2[i] = True
             self._pending[self._bus_of[i]] -= 1

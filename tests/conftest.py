@@ -33,6 +33,16 @@ def private_can_channels():
     shutil.rmtree(folder, ignore_errors=True)
 
 
+@pytest.fixture
+def can_folder(monkeypatch):
+    """A dreamer_unix channel folder of one test's own (short: a Unix socket's path has at most 107 bytes); the
+    processes the test starts inherit it."""
+    folder = tempfile.mkdtemp(prefix="dcan")
+    monkeypatch.setenv(SOCKET_DIR_ENV, folder)
+    yield folder
+    shutil.rmtree(folder, ignore_errors=True)
+
+
 @pytest.fixture(scope="session")
 def controller_model() -> ControllerModel:
     return build_controller_model()

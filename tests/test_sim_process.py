@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -22,7 +20,6 @@ from hw_bridge.drive_node import EMCY_HEARTBEAT_LOST
 from hw_bridge.master import LIVENESS_FAULT, CanMaster, Group
 from hw_bridge.pdo import DRIVE_EDS
 from hw_bridge.topology import load_topology
-from hw_bridge.unix_can import SOCKET_DIR_ENV
 from workstation.scenarios import LiveScenario
 from workstation.session import Session
 from workstation.sim_process import SimProcess
@@ -31,13 +28,7 @@ ALL_ON = np.ones(12, bool)
 AHEAD = np.array([0.12, 0.0, 0.0])  # m: where the handle is led, ahead of the hand
 
 
-@pytest.fixture(autouse=True)
-def socket_folder(monkeypatch):
-    """Channels of this test only (the child processes inherit the variable)."""
-    folder = tempfile.mkdtemp(prefix="dsim")
-    monkeypatch.setenv(SOCKET_DIR_ENV, folder)
-    yield folder
-    shutil.rmtree(folder, ignore_errors=True)
+pytestmark = pytest.mark.usefixtures("can_folder")  # each test its own channels (conftest)
 
 
 def cycle(master: CanMaster, n: int, enable=ALL_ON):

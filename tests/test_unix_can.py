@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import os
 import select
-import shutil
 import socket
-import tempfile
 import threading
 import time
 
@@ -16,18 +14,12 @@ import pytest
 from can.interfaces.socketcan.socketcan import build_can_frame, dissect_can_frame
 
 from hw_bridge.pdo import DRIVE_EDS
-from hw_bridge.unix_can import SOCKET_DIR_ENV, UnixCanBus, channel_path, decode, encode
+from hw_bridge.unix_can import UnixCanBus, channel_path, decode, encode
 
 CHANNEL = "test_bus"
 
 
-@pytest.fixture(autouse=True)
-def socket_folder(monkeypatch):
-    """A private socket folder per test (short: a Unix socket's path has at most 107 bytes)."""
-    folder = tempfile.mkdtemp(prefix="dcan")
-    monkeypatch.setenv(SOCKET_DIR_ENV, folder)
-    yield folder
-    shutil.rmtree(folder, ignore_errors=True)
+pytestmark = pytest.mark.usefixtures("can_folder")  # each test its own channels (conftest)
 
 
 @pytest.fixture
