@@ -179,8 +179,7 @@ class CanMaster(Backend):
         self._imu_bus = bus_names.index(topology.imu.bus)
         # Frames each drive answers a cycle: its one FD TPDO on an FD bus, else TPDO1 and TPDO2; per bus, with
         # the IMU's three.
-        self._fd = [topology.bus(j.bus).fd for j in joints]
-        self._drive_frames = [1 if fd else 2 for fd in self._fd]
+        self._drive_frames = [1 if topology.bus(j.bus).fd else 2 for j in joints]
         self._expected = [
             sum(k for j, k in zip(joints, self._drive_frames, strict=True) if j.bus == b) + 3 * (b == topology.imu.bus)
             for b in bus_names
@@ -285,7 +284,7 @@ class CanMaster(Backend):
         if device & 0xFFFF != CIA402_PROFILE:
             raise BridgeError(f"node {j.node_id} ({j.name}): device type 0x{device:08X} is not a CiA 402 drive")
         _configure_pdo(node, 0x1400, 0x1600, rpdo_cob_id(1, j.node_id), DRIVE_RPDO1)
-        if self._fd[i]:  # CANopen FD: the whole feedback in TPDO1, TPDO2 off
+        if self.topology.bus(j.bus).fd:  # CANopen FD: the whole feedback in TPDO1, TPDO2 off
             _configure_pdo(node, 0x1800, 0x1A00, tpdo_cob_id(1, j.node_id), DRIVE_TPDO_FD)
             node.sdo[0x1801][1].raw = tpdo_cob_id(2, j.node_id) | PDO_NOT_VALID
         else:

@@ -10,6 +10,7 @@ Every field is float64, declared once as a BoxField with its size and meaning.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import time
 from dataclasses import dataclass
 from multiprocessing import resource_tracker, shared_memory
@@ -29,13 +30,9 @@ class BoxField:
 class Snapshot:
     """One consistent copy of a box: each field by name, a float for size 1, else an array."""
 
-    def __init__(self, fields: tuple[BoxField, ...], values: np.ndarray) -> None:
+    def __init__(self, slices: dict[str, slice], values: np.ndarray) -> None:
         self._values = values
-        self._slices: dict[str, slice] = {}
-        offset = 0
-        for f in fields:
-            self._slices[f.name] = slice(offset, offset + f.size)
-            offset += f.size
+        self._slices = slices  # the box's, shared by its every snapshot
 
     def __getattr__(self, name: str) -> float | np.ndarray:
         try:
@@ -71,11 +68,9 @@ class SharedBox:
         if create:
             self._block[:] = 0.0
         self.stage = np.zeros(self.size)  # the writer fills this, then publish() copies it in
-        self._views: dict[str, np.ndarray] = {}
-        offset = 0
-        for f in self.fields:
-            self._views[f.name] = self.stage[offset : offset + f.size]
-            offset += f.size
+        ends = list(itertools.accumulate(f.size for f in self.fields))
+        self._slices = {f.name: slice(end - f.size, end) for f, end in zip(self.fields, ends, strict=True)}
+        self._views = {name: self.stage[s] for name, s in self._slices.items()}
 
     @property
     def name(self) -> str:
@@ -102,7 +97,7 @@ class SharedBox:
             before = block[0]
             copy = block[1:].copy()
             if before == block[0] and before % 2 == 0:
-                return self.snapshot(self.fields, copy) if before > 0 else None
+                return self.snapshot(self._slices, copy) if before > 0 else None
             if time.monotonic() > deadline:
                 return None
             time.sleep(0)

@@ -55,13 +55,17 @@ class WorldTruth(NamedTuple):
 
 class WorldView(Protocol):
     """What the workstation reads of a simulated world and does to it, in this process or another's: its
-    scene's MuJoCo model and file, its truth, the force on its hand."""
+    scene's MuJoCo model and file, its truth, its hand, the force on the hand."""
 
     model: mujoco.MjModel
     scene_path: Path
 
     def truth(self) -> WorldTruth:
         """The ground truth now."""
+        ...
+
+    def hand(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hand site's position (3,) m and velocity (3,) m/s now, world axes (the grip's every tick)."""
         ...
 
     def apply_hand_force(self, force: np.ndarray) -> None:
@@ -182,6 +186,10 @@ class SimWorld:
             self.wheel_slip(),
             self.biarticular_error(),
         )
+
+    def hand(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hand site's position (3,) m and velocity (3,) m/s, world axes (a fifth of truth()'s work)."""
+        return self.hand_position(), self.hand_velocity()
 
     def restore(self, truth: WorldTruth) -> None:
         """Put the robot in the state `truth` describes (its time, qpos and qvel), as another world left it."""

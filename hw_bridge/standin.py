@@ -50,10 +50,11 @@ from hw_bridge.pdo import MASTER_NODE_ID, SYNC_COB_ID, JointScaling, heartbeat_c
 from hw_bridge.recent import RecentValues
 from hw_bridge.sim_world import ImuNoise, SimWorld
 from hw_bridge.topology import BusSpec, Topology
+from hw_bridge.unix_can import INTERFACE as UNIX_INTERFACE
 
 log = logging.getLogger(__name__)
 STOPPED_SPEED = 0.05  # rad/s: a quick-stopping joint slower than this has stopped
-SIMULATED_INTERFACES = ("virtual", "dreamer_unix")  # besides SocketCAN's vcan* channels
+SIMULATED_INTERFACES = ("virtual", UNIX_INTERFACE)  # besides SocketCAN's vcan* channels
 CYCLE_HISTORY = 10_000  # cycles whose duration StandInStats keeps
 POLL_S = 0.002  # s: how long the server waits on one bus for its SYNC before looking at the others (each
 # wake-up takes the GIL from the controller; SDO on another bus waits at most this long)

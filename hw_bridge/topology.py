@@ -27,12 +27,12 @@ from typing import get_type_hints
 
 from hw_bridge.errors import TopologyError
 from hw_bridge.pdo import I16_MAX, MASTER_NODE_ID  # 0x6071 target torque is i16 per mille of rated torque
+from hw_bridge.unix_can import INTERFACE as UNIX_INTERFACE
 from models.joints import ACTUATED_JOINTS
 from models.parameters import Parameters, load_parameters
 
 PRESET_DIR = Path(__file__).with_name("topologies")
 PRESETS = ("sim", "vcan", "real")
-CROSS_PROCESS_INTERFACE = "dreamer_unix"  # hw_bridge/unix_can.py (not imported here: no python-can needed)
 
 _NODE_IDS = "an int 1..127 other than 0x7F (the master's heartbeat id)"
 _U16_MAX = 0xFFFF  # 0x1016 consumer and 0x1017 producer times are u16 ms
@@ -242,14 +242,13 @@ class Topology:
     @property
     def across_processes(self) -> bool:
         """Whether its buses are dreamer_unix channels: the stand-in hosts them in its own process."""
-        return any(b.interface == CROSS_PROCESS_INTERFACE for b in self.buses)
+        return any(b.interface == UNIX_INTERFACE for b in self.buses)
 
     def in_one_process(self) -> Topology:
         """The same buses with every dreamer_unix channel on python-can's virtual interface instead (same channel
         names): for a stand-in served in this process, deterministically (scenarios, tests)."""
         buses = tuple(
-            dataclasses.replace(b, interface="virtual") if b.interface == CROSS_PROCESS_INTERFACE else b
-            for b in self.buses
+            dataclasses.replace(b, interface="virtual") if b.interface == UNIX_INTERFACE else b for b in self.buses
         )
         return dataclasses.replace(self, buses=buses)
 

@@ -204,8 +204,7 @@ class UnixCanBus(can.BusABC):
         BusABC's recv (which matches them)."""
         if self._filters is not None:
             return super().recv(timeout)
-        self._check_if_open()
-        return self._host_receive(timeout) if self.host else self._client_receive(timeout)
+        return self._recv_internal(timeout)[0]
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_if_open()

@@ -39,10 +39,12 @@ from workstation.scenarios import (
     TIP_DEG,
     ScenarioRun,
     Script,
-    _check_writable,
+    check_writable,
+    hand_goal_errors_at_phase_ends,
     heading_change_max_deg,
     lead_script,
     operator,
+    phase_mask,
     power_up,
     tilt_deg,
 )
@@ -212,19 +214,11 @@ def measure(run: ScenarioRun, case: Case) -> Row:
     """The case's row from the run's records."""
     a = run.rec.arrays()
     t = a["time"]
-    spans = [(p.start_s, p.end_s if not math.isnan(p.end_s) else np.inf) for p in run.phases]
-    named = {p.name: span for p, span in zip(run.phases, spans, strict=True)}
-    measured = np.zeros(len(t), bool)
-    for name in MEASURED[case.kind]:
-        if name in named:
-            lo, hi = named[name]
-            measured |= (t >= lo) & (t < hi)
-    base_on = t >= named["base on"][0]
+    measured = phase_mask(t, run.phases, MEASURED[case.kind])
+    base_on = t >= next(p.start_s for p in run.phases if p.name == "base on")
     com = np.linalg.norm(a["com_error"], axis=1)[measured]
     loads = a["normal_force"][base_on].min(axis=1)
-    ends = [named[n][1] for n in ("lead up", "pause", "lead down", "settle") if n in named]
-    hand = np.linalg.norm(a["hand"] - a["grip"], axis=1)
-    hand_end = max((float(hand[np.searchsorted(t, e) - 1]) for e in ends), default=math.nan)
+    hand_end = max(hand_goal_errors_at_phase_ends(run), default=math.nan)
     last = t >= t[-1] - 0.5
     speed = np.linalg.norm(np.gradient(a["qpos"][:, 0:2], t, axis=0), axis=1)
     row = Row(
@@ -271,7 +265,7 @@ def format_row(row: Row) -> str:
 def run_envelope(cases: tuple[Case, ...], out: Path | None = None, echo=print) -> list[Row]:
     """Run the cases, echo a row each and the summary; write envelope.json under out if given."""
     if out is not None:
-        _check_writable(out)
+        check_writable(out)
     echo("COM in mm, least wheel load in N, time at 0 N in ms, heading turn in deg, hand at phase ends in cm")
     echo(HEADER)
     rows, start = [], time.perf_counter()

@@ -58,7 +58,7 @@ class HandGrip:
         p = np.array(point, dtype=float) if _is_vector(point) else None
         if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
             raise WorkstationError(f"grip point {point!r}: expected 3 finite numbers (m)")
-        reach = float(np.linalg.norm(p - self.world.truth().hand_position))
+        reach = float(np.linalg.norm(p - self.world.hand()[0]))
         if reach > MAX_REACH_M:
             raise WorkstationError(f"grip point {p.round(3).tolist()}: {reach:.2f} m from the hand, expected <= 1 m")
         now = self.clock()
@@ -84,8 +84,7 @@ class HandGrip:
                 self.force = np.zeros(3)
                 self.world.apply_hand_force(self.force)
             return
-        truth = self.world.truth()
-        self.force = self.grip.force(held.point, held.velocity, truth.hand_position, truth.hand_velocity)
+        self.force = self.grip.force(held.point, held.velocity, *self.world.hand())
         self.world.apply_hand_force(self.force)
 
 

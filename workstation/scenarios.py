@@ -315,7 +315,8 @@ def stand(scene: str, start_x: float, seconds: float = 20.0, link: LinkOptions =
 
 
 # -- metrics and outputs ------------------------------------------------------------
-def _phase_mask(t: np.ndarray, phases: list[Phase], names: tuple[str, ...]) -> np.ndarray:
+def phase_mask(t: np.ndarray, phases: list[Phase], names: tuple[str, ...]) -> np.ndarray:
+    """Where the times t fall in any of the phases named `names` (the last one open until the run's end)."""
     mask = np.zeros(len(t), bool)
     for p in phases:
         if p.name in names:
@@ -330,9 +331,9 @@ def metrics(run: ScenarioRun, name: str) -> dict:
     a = run.rec.arrays()
     t = a["time"]
     phases = run.phases
-    driven = _phase_mask(t, phases, ("lead up", "pause", "lead down"))
+    driven = phase_mask(t, phases, ("lead up", "pause", "lead down"))
     if not driven.any():
-        driven = _phase_mask(t, phases, ("stand",))
+        driven = phase_mask(t, phases, ("stand",))
     base_on = t >= next((p.start_s for p in phases if p.name in ("base on", "stand")), 0.0)
     com = np.linalg.norm(a["com_error"], axis=1)
     # The arc length grows with x: the farthest point of the run is the travel.
@@ -372,10 +373,17 @@ def metrics(run: ScenarioRun, name: str) -> dict:
         m["bridge_emcy"] = [f"{e.joint} 0x{e.code:04X} at {e.time_s - run.start_monotonic:.3f} s" for e in bus.emcy]
         m["bridge_faults"] = {j: int(c) for j, c in zip(run.link.master.names, bus.faults, strict=True) if c}
     if name == "slope-goal":
-        ends = [p.end_s for p in phases if p.name in ("lead up", "pause", "lead down", "settle")]
-        err = np.linalg.norm(a["hand"] - a["grip"], axis=1)
-        m["hand_goal_error_at_phase_ends_m"] = [float(err[np.searchsorted(t, e) - 1]) for e in ends]
+        m["hand_goal_error_at_phase_ends_m"] = hand_goal_errors_at_phase_ends(run)
     return m
+
+
+def hand_goal_errors_at_phase_ends(run: ScenarioRun) -> list[float]:
+    """Goal mode: the hand's distance (m) from its goal (the recorded grip point) at the end of each led phase."""
+    a = run.rec.arrays()
+    t = a["time"]
+    ends = [p.end_s for p in run.phases if p.name in ("lead up", "pause", "lead down", "settle")]
+    err = np.linalg.norm(a["hand"] - a["grip"], axis=1)
+    return [float(err[np.searchsorted(t, e) - 1]) for e in ends]
 
 
 def _phase_end(phase: Phase, t: np.ndarray) -> float:
@@ -460,7 +468,7 @@ def _labelled(link: LinkOptions, label: str) -> LinkOptions:
     return replace(link, record=link.record.with_name(f"{link.record.stem}-{label}{link.record.suffix}"))
 
 
-def _check_writable(out: Path) -> None:
+def check_writable(out: Path) -> None:
     """Create the output folder out, or a ScenarioError naming it and why it cannot be written."""
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -478,7 +486,7 @@ def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, link: 
     if not (0.05 <= speed <= 1.0):
         raise ScenarioError(f"--speed {speed}: expected 0.05 <= speed <= 1.0 m/s")
     if out is not None:
-        _check_writable(out)  # before the run, not after it (a slope run takes a minute)
+        check_writable(out)  # before the run, not after it (a slope run takes a minute)
     if name == "stand":
         terrain = models.terrain("slope8")
         mid = (terrain.ramp_start_x + terrain.ramp_end_x) / 2

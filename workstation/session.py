@@ -109,7 +109,6 @@ class Session:
         self._recorder: BusRecorder | None = None
         self.cm: ControllerModel = build_controller_model()
         self.intents = IntentBox()
-        self.world: WorldView | None = None  # the open link's simulated world, in this process or the stand-in's
         self._carried: WorldTruth | None = None  # where the last link's world left the robot, for the next one
         self.grip: HandGrip | None = None
         self.link: RobotLink | None = None
@@ -160,6 +159,12 @@ class Session:
         """Where the loop publishes its status."""
         assert self._status is not None, "the session is closed"
         return self._status
+
+    @property
+    def world(self) -> WorldView | None:
+        """The open link's simulated world, in this process or the stand-in's (None: no link, a real robot, or a
+        stand-in another process runs)."""
+        return None if self.link is None else self.link.world
 
     @property
     def backend(self) -> Backend:
@@ -343,11 +348,11 @@ class Session:
                 link = self._stack.enter_context(open_link(world, options))
         except (BridgeError, models.ModelError, WorkstationError, OSError) as exc:
             self._stack.close()
-            self.link, self.options, self.core, self.loop, self.grip, self.world = None, None, None, None, None, None
+            self.link, self.options, self.core, self.loop, self.grip = None, None, None, None, None
             self.error = f"{label}: {exc}"
             raise WorkstationError(self.error) from exc
         start = self._start_position(link.world)
-        self.link, self.options, self.error, self.world = link, options, "", link.world
+        self.link, self.options, self.error = link, options, ""
         self.grip = None if self.world is None else HandGrip(self.world)
         self.core = ControlCore(self.cm, PERIOD_S, self.intents, start)
         self.loop = ControlLoop(link.backend, self.core, PERIOD_S, paced=self.paced, on_tick=self._after_tick)
@@ -372,7 +377,7 @@ class Session:
             with contextlib.suppress(WorkstationError):  # a stand-in process that never served has left no state
                 self._carried = self.world.truth()
         self._stack.close()  # the master's stop() disables every drive with its last cycles
-        self.link, self.world, self.grip = None, None, None
+        self.link, self.grip = None, None
         self._publish_closed()
 
     def _publish_closed(self) -> None:

@@ -56,6 +56,11 @@ class RemoteWorld:
             raise WorkstationError("the simulated robot has published no state yet")
         return self._last
 
+    def hand(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hand site's position (3,) m and velocity (3,) m/s as last published, world axes."""
+        truth = self.truth()
+        return truth.hand_position, truth.hand_velocity
+
     def apply_hand_force(self, force: np.ndarray) -> None:
         """The force (3,) N on the simulated hand from the stand-in's next period on."""
         self._push.set_hand_force(force)
