@@ -22,17 +22,13 @@ level's coordinate and rate alone, so all run between the kernel's two calls of 
 law needs its level's projector and runs in the kernel (control_core.posture calls the
 same compiled law).
 
-Support guard: the model's wheel contacts are bilateral, so the law can ask
-the floor to pull a wheel down (hundreds of newtons on the front wheel when the
-COM goal jumps on a slope), and the real robot would tip. The torque is affine in
-the task references, so the guard blends between the torque that holds every
-task acceleration at zero and the full one, with the largest weight that keeps
-every predicted normal force above min_normal_force.
+Limits (control_core.limits): the torque is affine in the task references, so a limit (the support guard:
+every wheel pressed on the ground) blends between the torque that holds every task acceleration at zero
+and the full one, with the largest weight it admits; the controller takes the smallest over its limits.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -41,6 +37,7 @@ import numpy as np
 from control_core._hierarchy import Hierarchy
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
+from control_core.limits import Limit
 from control_core.linalg import PHI_ENTER, RANK_RTOL, all_finite
 from control_core.posture import PostureGains, PostureMode
 from control_core.tasks import PostureTask, Task, TaskState
@@ -82,7 +79,7 @@ class WholeBodyController:
         dt: float,
         posture_mode: PostureMode = PostureMode.SELF_MOTION,
         posture_ke: float = 20.0,
-        min_normal_force: float | None = 30.0,
+        limits: Sequence[Limit] = (),
     ) -> None:
         if not tasks:
             raise ConfigError("tasks", list(tasks), "at least one task")
@@ -90,31 +87,25 @@ class WholeBodyController:
             raise ConfigError("dt", dt, "a finite period > 0 s")
         self.cons = constraints
         self.tasks = list(tasks)
-        self.limits = np.asarray(torque_limits, dtype=float)
-        self._lower_limits = -self.limits
+        self.torque_limits = np.asarray(torque_limits, dtype=float)
+        self._lower_limits = -self.torque_limits
         self.dt = dt
         self.posture_mode = posture_mode
         self.posture_ke = posture_ke
-        # Support guard (N): the model's contacts are bilateral, the floor's are not.
-        self.min_normal_force = min_normal_force
-        # (N) or None: how much the references may take off a wheel's load under the hold torque. The
-        # omni wheels' rollers swing the rear wheels' loads by up to +-150-200 N at walking speed, so a
-        # reference that unloads a wheel by as much lifts it though the model still predicts a load.
-        self.max_load_swing: float | None = None
+        self.limits = list(limits)
         PostureGains(1.0, 1.0, posture_ke)  # validate ke once, here
         self._posture_gains: tuple = (None, None)  # ((task gains, ke), PostureGains) last used
-        # The smallest wheel load (N) the model predicts under the last torque (support guard on).
-        self.least_wheel_load = math.inf
-        self.support_scale = 1.0  # the support guard's weight of the last tick
-        self._last_tau = np.zeros(len(self.limits))
+        self.support_scale = 1.0  # the limits' weight of the references at the last tick
+        self._last_tau = np.zeros(len(self.torque_limits))
         self._hierarchy = Hierarchy(constraints.n_act, RANK_RTOL, PHI_ENTER)
 
     def reset(self) -> None:
-        """Forget the time history (Phi_dot), the held torque and the support guard's last weight and
-        load, e.g. after re-enabling."""
+        """Forget the time history (Phi_dot), the held torque and the limits' last weight and state, e.g. after
+        re-enabling."""
         self._hierarchy.forget()
         self._last_tau[:] = 0.0
-        self.least_wheel_load = math.inf
+        for limit in self.limits:
+            limit.reset()
         self.support_scale = 1.0
 
     def compute(self) -> ControlOutput:
@@ -169,11 +160,11 @@ class WholeBodyController:
             row += task.dim
         tau, hold = cols[:, 0], cols[:, 1]
         scale = 1.0
-        if self.min_normal_force is not None:
-            # The law is affine in the references: between holding every task's
-            # acceleration at zero and the full references, take the largest step
-            # that keeps every wheel pressed on the ground.
-            scale = self._support_scale(cols)
+        if self.limits:
+            # The law is affine in the references: between holding every task's acceleration at zero and the
+            # full references, take the largest step every limit admits.
+            for limit in self.limits:
+                scale = min(scale, limit.scale(cons, cols))
             tau = hold + scale * (tau - hold)
         self.support_scale = scale
         return self._limit(tau, tuple(reports), scale)
@@ -181,22 +172,6 @@ class WholeBodyController:
     def normal_forces(self, tau: np.ndarray) -> np.ndarray:
         """Wheel normal forces (3,) N that the constrained model predicts under torques tau (12,)."""
         return self.cons.normal_forces(tau)
-
-    def _support_scale(self, cols: np.ndarray) -> float:
-        """cols (12, 3): the full torque, the hold torque and the hold without the external force."""
-        forces = self.cons.normal_forces(cols).tolist()  # (3, 3): under the full torque, the hold, ...
-        scale, least = 1.0, math.inf
-        f_min, swing = self.min_normal_force, self.max_load_swing
-        for ff, fh, _ in forces:
-            # With max_load_swing set, the references may not take more than that off a wheel's hold load either.
-            floor = f_min if swing is None else max(f_min, fh - swing)
-            if ff < floor and fh > ff:
-                scale = min(scale, max(0.0, (fh - floor) / (fh - ff)))
-        for ff, fh, _ in forces:
-            least = min(least, fh + scale * (ff - fh))
-        # Python's min passes NaN over; a non-finite prediction is no load at all (the tilt term fades out).
-        self.least_wheel_load = least if math.isfinite(sum(forces[0] + forces[1] + forces[2])) else -math.inf
-        return scale
 
     def _self_motion_gains(self, task: Task) -> PostureGains:
         """The self-motion law's gains (built and validated when the task's gains change, not every tick)."""
@@ -209,11 +184,13 @@ class WholeBodyController:
         """The last valid torque, flagged invalid: for a tick whose inputs (or law) could not be used."""
         held = self._last_tau.copy()
         unsaturated = held if tau_unsaturated is None else tau_unsaturated
-        return ControlOutput(held, unsaturated, np.abs(held) >= self.limits, levels, valid=False, support_scale=0.0)
+        return ControlOutput(
+            held, unsaturated, np.abs(held) >= self.torque_limits, levels, valid=False, support_scale=0.0
+        )
 
     def _limit(self, tau: np.ndarray, reports: tuple[LevelReport, ...], scale: float) -> ControlOutput:
         if not all_finite(tau):  # a NaN or an infinity anywhere
             return self.held(tau, reports)
-        clipped = np.minimum(np.maximum(tau, self._lower_limits), self.limits)
+        clipped = np.minimum(np.maximum(tau, self._lower_limits), self.torque_limits)
         self._last_tau = clipped
         return ControlOutput(clipped, tau, clipped != tau, reports, valid=True, support_scale=scale)

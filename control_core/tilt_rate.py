@@ -16,8 +16,8 @@ magnitude, zero where they disagree in sign (a "minmod"): through a steady slope
 two agree; where it ends, the fast one drops and is taken; rocking around a steady rate only
 ever lowers it (its mean too: 0.2 rad/s with 0.1 rad/s of 10 Hz rocking reads 0.17 on
 average), and around zero no more of it passes than through the slow one, and none where the
-two disagree in sign. control_core.core.TILT_CUTOFF_HZ gives the core's cutoffs (1 and 20 Hz)
-and why it asks for the pair led by the hand only.
+two disagree in sign. control_core/controller.toml's [tilt] gives the core's cutoffs (1 and 20 Hz), and
+control_core.modifiers.tilt why it asks for the pair led by the hand only.
 """
 
 from __future__ import annotations

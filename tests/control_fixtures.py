@@ -48,9 +48,7 @@ class Stack:
                 PostureTask(NOMINAL_POSTURE, Gains(20.0, 9.0), self.dyn),
             ][:levels]
         self.tasks = tasks
-        self.ctrl = WholeBodyController(
-            self.cons, tasks, np.full(12, 1e9), dt=1e-3, posture_mode=posture_mode, min_normal_force=None
-        )
+        self.ctrl = WholeBodyController(self.cons, tasks, np.full(12, 1e9), dt=1e-3, posture_mode=posture_mode)
 
     def set_state(self, q, qdot_act):
         """q (20,) and actuated velocities (12,); the full qdot follows from the constraints."""

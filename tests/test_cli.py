@@ -65,7 +65,20 @@ def test_a_bad_setting_exits_2_naming_the_value_and_its_range(tmp_path, capsys):
     latin.write_bytes("# Küche\n".encode("latin-1"))
     slow = topology_file(tmp_path / "rate500.toml", "control_rate_hz = 1000.0", "control_rate_hz = 500.0")
     out = str(tmp_path / "out")
+    stiff = tmp_path / "stiff.toml"
+    stiff.write_text("[parking]\nkp = 1000.0\n")
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("[parking]\nspring = 1.0\n")
     cases = [
+        (
+            ["scenario", "stand", "--tuning", str(stiff)],
+            "[parking] kp = 1000.0: expected a number in [0, 100]",
+        ),
+        (
+            ["envelope", "--quick", "--tuning", str(unknown)],
+            "[parking] key = 'spring': expected one of speed",
+        ),
+        (["serve", "--tuning", str(tmp_path / "absent.toml")], "expected a readable TOML file"),
         (["bus-load", str(rate)], "topology.control_rate_hz = 0.0: expected 1..4000 Hz"),
         (["bus-load", str(latin)], f"{latin} = None: expected valid TOML"),
         (["scenario", "stand", "--speed", "2"], "--speed 2.0: expected 0.05 <= speed <= 1.0 m/s"),

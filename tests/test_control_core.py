@@ -7,16 +7,22 @@ import dataclasses
 import numpy as np
 import pytest
 
-from control_core.core import FAULT_HOLD_S, GOAL_HAND_GAINS, GOAL_JUMP_SPEED, GOAL_SPEED, LEAD_COM_GAINS, ControlCore
+from control_core.core import ControlCore, Stage
 from control_core.errors import ConfigError
 from control_core.intent import FIELD, FIELDS, HandMode, Intent, IntentBox
 from control_core.linalg import all_finite
 from control_core.tasks import MAX_KP, MAX_KV, Gains
+from control_core.tuning import load_tuning
 from hw_bridge.direct import DirectBackend
 from hw_bridge.sim_world import SimWorld
 from models.joint_servo import BaseTwist, JointServo
 from models.state_conversion import StateMap
 from workstation.scenarios import tilt_deg
+
+TUNING = load_tuning()
+FAULT_HOLD_S = TUNING.torque.fault_hold_s
+GOAL_SPEED, GOAL_JUMP_SPEED = TUNING.goals.hand_speed, TUNING.goals.jump_speed
+LEAD_COM_GAINS, GOAL_HAND_GAINS = TUNING.modes.guide_com_gains, TUNING.modes.goal_hand_gains
 
 DT = 1e-3
 
@@ -266,3 +272,19 @@ def test_all_finite_finds_one_non_finite_entry_in_any_array(bad):
             assert not all_finite(*arrays)
             a[i] = kept
     assert not all_finite(np.array([1e308, 1e308]))  # an overflowing sum counts as not finite: conservative
+
+
+def test_the_core_runs_the_tuning_it_is_given(controller_model, tmp_path):
+    """An override file's enable ramp is the one the core ramps over (and the packaged one's otherwise)."""
+    path = tmp_path / "fast.toml"
+    path.write_text("[torque]\nramp_s = 0.05\n")
+    stages = {}
+    for name, tuning in (("fast", load_tuning(path)), ("packaged", None)):
+        world = SimWorld("flat", DT)
+        backend, box = DirectBackend(world), IntentBox()
+        box.update(upper_body_enabled=True)
+        core = ControlCore(controller_model, DT, box, world.data.qpos[0:3].copy(), tuning)
+        for _ in range(100):
+            step(core, backend)
+        stages[name] = core.stage
+    assert stages == {"fast": Stage.SHAPING, "packaged": Stage.RAMPING}

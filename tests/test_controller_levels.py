@@ -6,6 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from control_core.limits.support_guard import SupportGuard
 from control_core.tasks import BaseTask, Gains
 from tests.control_fixtures import Stack, bent_state
 
@@ -23,7 +24,8 @@ def test_support_guard_keeps_every_wheel_loaded(controller_model):
     s.set_state(on_slope(controller_model), np.zeros(12))
     full = s.ctrl.compute()
     assert s.ctrl.normal_forces(full.tau_unsaturated).min() < -100.0  # what a bilateral model allows
-    s.ctrl.min_normal_force = 30.0
+    guard = SupportGuard(30.0)
+    s.ctrl.limits = [guard]
     guarded = s.ctrl.compute()
     forces = s.ctrl.normal_forces(guarded.tau_unsaturated)
     assert forces.min() >= 30.0 - 1e-6
@@ -37,7 +39,7 @@ def test_support_guard_keeps_every_wheel_loaded(controller_model):
     # A reset (the law switched off) forgets the guard's weight with the rest: the core scales the
     # COM task's tilt term by it before the first tick of the next enabling.
     s.ctrl.reset()
-    assert s.ctrl.support_scale == 1.0 and s.ctrl.least_wheel_load == np.inf
+    assert s.ctrl.support_scale == 1.0 and guard.least_wheel_load == np.inf
 
 
 def test_load_swing_limit_bounds_what_the_references_take_off_a_wheel(controller_model):
@@ -46,8 +48,9 @@ def test_load_swing_limit_bounds_what_the_references_take_off_a_wheel(controller
     s = Stack(controller_model)
     s.set_state(on_slope(controller_model), np.zeros(12))
     full = s.ctrl.compute().tau_unsaturated
-    s.ctrl.min_normal_force = -1e9  # the swing limit alone
-    s.ctrl.max_load_swing = 20.0
+    guard = SupportGuard(-1e9)  # the swing limit alone
+    guard.max_load_swing = 20.0
+    s.ctrl.limits = [guard]
     guarded = s.ctrl.compute()
     scale = guarded.support_scale
     assert 0.0 < scale < 1.0  # the COM correction on the slope swings the loads by more

@@ -8,10 +8,13 @@ import numpy as np
 import pytest
 
 from control_core.backend import BusFeedback
-from control_core.core import TILT_CUTOFF_HZ, ControlCore
+from control_core.core import ControlCore
 from control_core.errors import ConfigError
 from control_core.intent import HandMode, IntentBox
 from control_core.tilt_rate import TiltRate
+from control_core.tuning import load_tuning
+
+TILT_CUTOFF_HZ = load_tuning().tilt.cutoff_hz
 
 DT = 1e-3
 
@@ -117,7 +120,7 @@ def test_the_core_follows_the_end_led_by_the_hand_only(controller_model, mode, f
     for _ in range(30):
         core.estimate(reading(0.0))
     # Nothing loaded or guarded yet: the COM task's rate is the filter's output unscaled.
-    assert core.controller.least_wheel_load == np.inf and core.controller.support_scale == 1.0
+    assert core.support.least_wheel_load == np.inf and core.controller.support_scale == 1.0
     seen = core.com.tilt_rate[1]
     if follows_the_end:
         assert 0.0 <= seen < 0.05

@@ -12,10 +12,13 @@ import numpy as np
 
 import models
 from control_core.errors import ControlError
+from control_core.tuning import load_tuning
 from hw_bridge.errors import BridgeError
 from models.drive_check import drive_over
 from models.summary import format_summary, model_summary
 from workstation.errors import WorkstationError
+
+TUNING_HELP = "a TOML file of the control core's settings over control_core/controller.toml's (sections and keys)"
 
 
 def _model(_: argparse.Namespace) -> int:
@@ -37,7 +40,7 @@ def _scenario(args: argparse.Namespace) -> int:
     from workstation.scenarios import run_scenario
 
     link = LinkOptions(direct=args.direct, topology=args.topology, record=args.record, in_one_process=True)
-    results = run_scenario(args.name, speed=args.speed, out=args.out, link=link)
+    results = run_scenario(args.name, speed=args.speed, out=args.out, link=link, tuning=load_tuning(args.tuning))
     for m in results:
         print(f"{m['scenario']}: wrote {m['output_dir']}")
         for key, value in m.items():
@@ -49,7 +52,7 @@ def _scenario(args: argparse.Namespace) -> int:
 def _envelope(args: argparse.Namespace) -> int:
     from workstation.envelope import grid, quick_grid, run_envelope
 
-    rows = run_envelope(quick_grid() if args.quick else grid(), args.out)
+    rows = run_envelope(quick_grid() if args.quick else grid(), args.out, tuning=load_tuning(args.tuning))
     return 1 if any(r.failed for r in rows) else 0
 
 
@@ -142,6 +145,7 @@ def _serve(args: argparse.Namespace) -> int:
         link=args.link,
         out=args.out,
         realtime=not args.no_realtime,
+        tuning=args.tuning,
     )
     return serve(options)
 
@@ -163,6 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     serve.add_argument("--out", type=Path, default=Path("out"), help="where recordings and scenario outputs go")
     serve.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO for the control loop")
+    serve.add_argument("--tuning", type=Path, help=TUNING_HELP)
     serve.set_defaults(run=_serve)
     sub.add_parser("model", help="print the model: masses, joints and limits, sizes, scenes").set_defaults(run=_model)
     drive = sub.add_parser(
@@ -180,12 +185,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     scenario.add_argument("--topology", default="sim", help="bus topology: a preset (sim, vcan, real) or a TOML file")
     scenario.add_argument("--record", type=Path, help="write the bus traffic to FILE (candump format for .log)")
+    scenario.add_argument("--tuning", type=Path, help=TUNING_HELP)
     scenario.set_defaults(run=_scenario)
     envelope = sub.add_parser(
         "envelope", help="run the controller's envelope grid headless and print a row a case against its targets"
     )
     envelope.add_argument("--quick", action="store_true", help="a few cases of each kind (a minute or two)")
     envelope.add_argument("--out", type=Path, help="write envelope.json into this folder")
+    envelope.add_argument("--tuning", type=Path, help=TUNING_HELP)
     envelope.set_defaults(run=_envelope)
     simulate = sub.add_parser(
         "simulate", help="run the MuJoCo stand-in drives on a topology's buses until stopped (Ctrl-C)"

@@ -32,6 +32,7 @@ import numpy as np
 
 import models
 from control_core.intent import HandMode
+from control_core.tuning import Tuning, load_tuning
 from workstation.robot_link import BRIDGE
 from workstation.scenarios import (
     PERIOD_S,
@@ -238,9 +239,9 @@ def measure(run: ScenarioRun, case: Case) -> Row:
     return row
 
 
-def run_case(case: Case) -> Row:
-    """One case, headless through the bridge in one process."""
-    with ScenarioRun.headless(case.scene, start_x(case), BRIDGE) as run:
+def run_case(case: Case, tuning: Tuning | None = None) -> Row:
+    """One case, headless through the bridge in one process; tuning: the control core's (default: packaged)."""
+    with ScenarioRun.headless(case.scene, start_x(case), BRIDGE, tuning) as run:
         run.play(script(run, case))
         return measure(run, case)
 
@@ -262,15 +263,20 @@ def format_row(row: Row) -> str:
     )
 
 
-def run_envelope(cases: tuple[Case, ...], out: Path | None = None, echo=print) -> list[Row]:
-    """Run the cases, echo a row each and the summary; write envelope.json under out if given."""
+def run_envelope(
+    cases: tuple[Case, ...], out: Path | None = None, echo=print, tuning: Tuning | None = None
+) -> list[Row]:
+    """Run the cases, echo a row each and the summary; write envelope.json under out if given (with the tuning
+    the cases ran)."""
     if out is not None:
         check_writable(out)
+    tuning = load_tuning() if tuning is None else tuning
+    echo(f"tuning: {tuning.source}")
     echo("COM in mm, least wheel load in N, time at 0 N in ms, heading turn in deg, hand at phase ends in cm")
     echo(HEADER)
     rows, start = [], time.perf_counter()
     for case in cases:
-        row = run_case(case)
+        row = run_case(case, tuning)
         rows.append(row)
         echo(format_row(row))
     failed = [r for r in rows if r.failed]
@@ -281,6 +287,7 @@ def run_envelope(cases: tuple[Case, ...], out: Path | None = None, echo=print) -
         document = {
             "cases": [asdict(c) | {"mode": c.mode.value} for c in cases],
             "rows": [{k: _finite_or_none(v) for k, v in asdict(r).items()} for r in rows],
+            "tuning": {"source": tuning.source} | {f"{e.section}.{e.key}": e.value for e in tuning.entries},
         }
         (out / "envelope.json").write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
         echo(f"wrote {out / 'envelope.json'}")

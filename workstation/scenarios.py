@@ -25,6 +25,7 @@ from control_core.core import TickReport
 from control_core.dynamics import RobotDynamics
 from control_core.intent import FIELDS, HandMode
 from control_core.tasks import ComTask, Gains
+from control_core.tuning import Tuning
 from models.state_conversion import StateMap
 from workstation.errors import WorkstationError
 from workstation.operator import Grip, GuidePath
@@ -125,9 +126,11 @@ class ScenarioRun:
         self._start_time = self.truth.time_s
 
     @classmethod
-    def headless(cls, scene: str, start_x: float = 0.0, link: LinkOptions = BRIDGE) -> ScenarioRun:
-        """A run on its own unpaced session (closed with the run)."""
-        return cls(Session(scene, link, paced=False, start_x=start_x))
+    def headless(
+        cls, scene: str, start_x: float = 0.0, link: LinkOptions = BRIDGE, tuning: Tuning | None = None
+    ) -> ScenarioRun:
+        """A run on its own unpaced session (closed with the run); tuning: the control core's (default: packaged)."""
+        return cls(Session(scene, link, paced=False, start_x=start_x, tuning=tuning))
 
     def close(self) -> None:
         """Shut the robot link down (the bridge's buses and threads)."""
@@ -296,21 +299,27 @@ def stand_script(run: ScenarioRun, seconds: float = 20.0) -> Script:
     run.phase("end")
 
 
-def slope_guide(speed: float, link: LinkOptions = BRIDGE, start_x: float = 0.0) -> ScenarioRun:
+def slope_guide(
+    speed: float, link: LinkOptions = BRIDGE, start_x: float = 0.0, tuning: Tuning | None = None
+) -> ScenarioRun:
     """start_x: m, the base's start along world x (benchmarks/scenario_spread.py shifts it a little)."""
-    with ScenarioRun.headless("slope8", start_x, link) as run:
+    with ScenarioRun.headless("slope8", start_x, link, tuning) as run:
         return run.play(slope_guide_script(run, speed))
 
 
-def slope_goal(speed: float, link: LinkOptions = BRIDGE, start_x: float = 0.0) -> ScenarioRun:
+def slope_goal(
+    speed: float, link: LinkOptions = BRIDGE, start_x: float = 0.0, tuning: Tuning | None = None
+) -> ScenarioRun:
     """The slope experiment with a dragged hand goal, headless on slope8; start_x: m, the base's start along world x."""
-    with ScenarioRun.headless("slope8", start_x, link) as run:
+    with ScenarioRun.headless("slope8", start_x, link, tuning) as run:
         return run.play(slope_goal_script(run, speed))
 
 
-def stand(scene: str, start_x: float, seconds: float = 20.0, link: LinkOptions = BRIDGE) -> ScenarioRun:
+def stand(
+    scene: str, start_x: float, seconds: float = 20.0, link: LinkOptions = BRIDGE, tuning: Tuning | None = None
+) -> ScenarioRun:
     """Stand on `scene` with both groups enabled for `seconds` after settling, headless; start_x: m, along world x."""
-    with ScenarioRun.headless(scene, start_x, link) as run:
+    with ScenarioRun.headless(scene, start_x, link, tuning) as run:
         return run.play(stand_script(run, seconds))
 
 
@@ -478,9 +487,11 @@ def check_writable(out: Path) -> None:
         raise ScenarioError(f"--out {out}: cannot write there ({exc.strerror or exc})") from exc
 
 
-def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, link: LinkOptions = BRIDGE) -> list[dict]:
+def run_scenario(
+    name: str, speed: float = 0.35, out: Path | None = None, link: LinkOptions = BRIDGE, tuning: Tuning | None = None
+) -> list[dict]:
     """Run a scenario through the CAN bridge (or, link.direct, without it); returns its metrics (two sets
-    for `stand`) and writes outputs under out."""
+    for `stand`) and writes outputs under out. tuning: the control core's (default: the packaged one)."""
     if name not in SCENARIOS:
         raise ScenarioError(f"scenario {name!r}: expected one of {', '.join(SCENARIOS)}")
     if not (0.05 <= speed <= 1.0):
@@ -491,11 +502,11 @@ def run_scenario(name: str, speed: float = 0.35, out: Path | None = None, link: 
         terrain = models.terrain("slope8")
         mid = (terrain.ramp_start_x + terrain.ramp_end_x) / 2
         runs = [
-            (label, stand(scene, x, link=_labelled(link, label)))
+            (label, stand(scene, x, link=_labelled(link, label), tuning=tuning))
             for label, scene, x in (("stand-flat", "flat", 0.0), ("stand-ramp", "slope8", mid))
         ]
     else:
-        runs = [(name, (slope_guide if name == "slope-guide" else slope_goal)(speed, link))]
+        runs = [(name, (slope_guide if name == "slope-guide" else slope_goal)(speed, link, tuning=tuning))]
     results = []
     for label, run in runs:
         m = metrics(run, label)

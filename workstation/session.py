@@ -32,6 +32,7 @@ from control_core.core import ControlCore, Stage, TickReport
 from control_core.intent import FIELDS, HandMode, IntentBox
 from control_core.loop import ControlLoop
 from control_core.posture import PostureMode
+from control_core.tuning import Tuning, load_tuning
 from hw_bridge.cia402 import State
 from hw_bridge.errors import BridgeError
 from hw_bridge.master import CanMaster, Group
@@ -98,6 +99,7 @@ class Session:
         status: StatusBox | None = None,
         priority: int | None = None,
         out: Path = Path("out"),
+        tuning: Tuning | None = None,
     ) -> None:
         if scene not in models.SCENE_NAMES:
             raise WorkstationError(f"scene {scene!r}: expected one of {', '.join(models.SCENE_NAMES)}")
@@ -106,6 +108,7 @@ class Session:
         self.paced = paced
         self.priority = priority
         self.out = Path(out)  # recordings and live scenarios' outputs go here
+        self.tuning = load_tuning() if tuning is None else tuning  # the control core's (control_core.tuning)
         self._recorder: BusRecorder | None = None
         self.cm: ControllerModel = build_controller_model()
         self.intents = IntentBox()
@@ -354,7 +357,7 @@ class Session:
         start = self._start_position(link.world)
         self.link, self.options, self.error = link, options, ""
         self.grip = None if self.world is None else HandGrip(self.world)
-        self.core = ControlCore(self.cm, PERIOD_S, self.intents, start)
+        self.core = ControlCore(self.cm, PERIOD_S, self.intents, start, self.tuning)
         self.loop = ControlLoop(link.backend, self.core, PERIOD_S, paced=self.paced, on_tick=self._after_tick)
         self._window.clear()
         self._mark = (0, 0)  # ticks, missed at the start of timing()'s window

@@ -33,6 +33,7 @@ import viser.uplot
 import models
 from control_core.core import Stage
 from control_core.intent import FIELDS
+from control_core.tuning import Tuning, load_tuning
 from hw_bridge.cia402 import State
 from models.controller_model import build_controller_model
 from models.joints import ACTUATED_JOINTS, ARM, BASE, TORSO
@@ -342,6 +343,8 @@ class ClientPanel:
             self.entry = gui.add_text("Gain entry", "", hint="type KEY VALUE, e.g. com.kp 150")
             self.apply = gui.add_button("Apply")
             self.defaults = gui.add_button("Defaults")
+        with gui.add_folder("Tuning", expand_by_default=False):
+            gui.add_markdown(_tuning_text(ui.tuning))
         with gui.add_folder("Link", expand_by_default=False):
             self.link = gui.add_dropdown("Link", LINK_CHOICES, initial_value="direct")
             self.topology_file = gui.add_text("Topology file", "", hint="a topology TOML (instead of the Link choice)")
@@ -659,6 +662,16 @@ def _step(high: float) -> float:
     return 10 ** math.floor(math.log10(high / 200.0)) if high > 0 else 0.01
 
 
+def _tuning_text(tuning: Tuning) -> str:
+    """The control core's settings as a table (read-only: they are set by --tuning FILE at start)."""
+    rows = [f"From `{Path(tuning.source).name}`; set with `--tuning FILE` at start.", "", "| setting | value | range |"]
+    rows.append("| --- | --- | --- |")
+    for e in tuning.entries:
+        value = ", ".join(f"{v:g}" for v in e.value) if isinstance(e.value, tuple) else f"{e.value:g}"
+        rows.append(f"| {e.section}.{e.key} | {value} {e.unit} | {e.low:g} to {e.high:g} |")
+    return "\n".join(rows)
+
+
 def _help_text() -> str:
     path = ASSETS / "help.md"
     return path.read_text() if path.exists() else "web_assets/help.md is missing"
@@ -673,8 +686,10 @@ class OperatorUI:
         server: viser.ViserServer,
         scene: str,
         token: str | None = None,
+        tuning: Tuning | None = None,
     ) -> None:
         self.robot, self.server, self.scene, self.token = robot, server, scene, token
+        self.tuning = load_tuning() if tuning is None else tuning  # the robot process's, shown read-only
         info = robot.first_info
         self.info: dict = _info_dict(info)
         self.simulated = info.simulated
