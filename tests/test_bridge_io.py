@@ -21,7 +21,8 @@ from hw_bridge.standin import StandIn, world_for
 from hw_bridge.topology import PRESET_DIR, load_topology
 from tests.bridge_fixtures import private_topology, wait_until
 
-pytestmark = pytest.mark.usefixtures("no_leaks")
+# slow: the stand-in and the bridge in processes and threads of their own
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("no_leaks")]
 
 
 def run_cycles(topo, n: int) -> None:

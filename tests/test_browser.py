@@ -19,6 +19,8 @@ from tests import browser_fixtures  # skips this module where no browser is inst
 from workstation.browser_driver import Operator, Served, serve
 from workstation.status import Snapshot
 
+pytestmark = pytest.mark.slow  # a real browser against the real UI
+
 ACTIVE = list(Stage).index(Stage.ACTIVE)
 TIP_DEG = 25.0
 

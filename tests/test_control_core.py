@@ -19,6 +19,8 @@ from models.joint_servo import BaseTwist, JointServo
 from models.state_conversion import StateMap
 from workstation.scenarios import tilt_deg
 
+pytestmark = pytest.mark.slow  # the core in closed loop with the simulated robot
+
 TUNING = load_tuning()
 FAULT_HOLD_S = TUNING.torque.fault_hold_s
 GOAL_SPEED, GOAL_JUMP_SPEED = TUNING.goals.hand_speed, TUNING.goals.jump_speed

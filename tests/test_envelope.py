@@ -12,6 +12,8 @@ from control_core.intent import HandMode
 from workstation.envelope import DEFAULT_FRONT_M, Case, Row, grid, quick_grid, run_case, start_x, targets
 from workstation.operator import GuidePath
 
+pytestmark = pytest.mark.slow  # closed-loop envelope cases
+
 
 def row(**values) -> Row:
     base = dict(

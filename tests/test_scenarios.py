@@ -21,6 +21,8 @@ from workstation.scenarios import (
     write_outputs,
 )
 
+pytestmark = pytest.mark.slow  # closed-loop scenario runs of several seconds
+
 # Led by the hand over this transition the controller meets the balance bounds (COM <= 5 mm, every
 # wheel loaded throughout): measured COM error max 4.6 mm, rms 1.4 mm, every wheel >= 33.5 N, wheel slip rms
 # 0.002 m/s (with the single 1 Hz tilt rate of before control_core.tilt_rate: 4.6 mm, rms 1.9 mm, >= 20.6 N).

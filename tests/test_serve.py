@@ -11,6 +11,8 @@ import pytest
 from tests import browser_fixtures  # skips this module where no browser is installed
 from workstation.browser_driver import Operator, serve
 
+pytestmark = pytest.mark.slow  # the served UI in processes of its own
+
 browser = browser_fixtures.browser  # the module-scoped fixture
 
 

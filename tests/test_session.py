@@ -12,6 +12,8 @@ from control_core.errors import ConfigError
 from workstation.errors import WorkstationError
 from workstation.session import Session
 
+pytestmark = pytest.mark.slow  # sessions running their loop
+
 
 def wait_for(condition, timeout_s: float = 20.0):
     deadline = time.monotonic() + timeout_s

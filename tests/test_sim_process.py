@@ -28,7 +28,8 @@ ALL_ON = np.ones(12, bool)
 AHEAD = np.array([0.12, 0.0, 0.0])  # m: where the handle is led, ahead of the hand
 
 
-pytestmark = pytest.mark.usefixtures("can_folder")  # each test its own channels (conftest)
+# slow: the stand-in in a process of its own
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("can_folder")]  # each test its own channels (conftest)
 
 
 def cycle(master: CanMaster, n: int, enable=ALL_ON):

@@ -17,6 +17,8 @@ from hw_bridge.sim_node import ABORT_PDO_LENGTH, ABORT_VALUE_RANGE
 from hw_bridge.standin import SYNC_LOST_S, StandIn, world_for
 from tests.bridge_fixtures import private_topology, tap, wait_until
 
+pytestmark = pytest.mark.slow  # the stand-in's buses served and clocked
+
 OVERCURRENT, OVERTEMPERATURE, HEARTBEAT_LOST = 0x2310, 0x4310, 0x8130
 NMT_STOPPED = 4  # the heartbeat's state byte
 
