@@ -160,6 +160,7 @@ class ControlCore:
             HandMode.GOAL: self.world_hand,
         }
         self._hand_mode = intent.hand_mode
+        self._mode = self.modes[intent.hand_mode]
         self.shaping = ArmShaping(t.shaping, dt)
         self.parking = Parking(t.parking, dt)
         self.lead = LeadAdmittance(t.lead)
@@ -204,7 +205,7 @@ class ControlCore:
     @property
     def mode(self) -> Mode:
         """The mode table's row the last tick ran."""
-        return self.modes[self._hand_mode]
+        return self._mode
 
     @property
     def stage(self) -> Stage:
@@ -272,6 +273,7 @@ class ControlCore:
         """
         switched = intent.hand_mode is not self._hand_mode
         self._hand_mode = intent.hand_mode
+        self._mode = self.modes[intent.hand_mode]
         hand = self._hand_task()
         if switched:
             self._select_tasks()
@@ -291,7 +293,7 @@ class ControlCore:
             return
         if self.shaping.shaping:
             self._shape_arm(hand)
-        led_by_hand = self.mode.led_by_hand
+        led_by_hand = self._mode.led_by_hand
         hand_target = intent.hand_goal
         if hand_target is None:
             hand_target = self._guide_rest_target() if led_by_hand else self._held_world_goal
@@ -407,7 +409,7 @@ class ControlCore:
             out = self.controller.held()  # a malformed cycle: hold the last torque
         elif active:
             swing = None
-            if self.mode.led_by_hand:
+            if self._mode.led_by_hand:
                 s = self.tuning.support
                 off = math.sqrt(self._last_com_error.dot(self._last_com_error)) - s.lead_swing_free_m
                 swing = s.lead_load_swing + s.lead_swing_per_m * max(0.0, off)

@@ -41,20 +41,17 @@ class TorquePipeline:
         self.settings, self.dt = settings, dt
         self._wheel_limits = torque_limits[BASE]
         self.ramp = 0.0  # 0..1, the upper body's torque ramp
+        self.ramped = False  # the ramp is complete
         self.last_tau = np.zeros(N_ACTUATED)
         self._invalid_s = 0.0
         self._fade_from = np.zeros(N_ACTUATED)
         self._fade_left = 0.0
         self._traction_s = np.zeros(3)  # per wheel: how long its traction damping still holds
 
-    @property
-    def ramped(self) -> bool:
-        """The upper body's torque ramp is complete."""
-        return self.ramp >= 1.0
-
     def advance_ramp(self, active: bool) -> None:
         """The ramp's step at the start of a tick: up while the whole-body law runs, back to zero when it stops."""
         self.ramp = min(self.ramp + self.dt / self.settings.ramp_s, 1.0) if active else 0.0
+        self.ramped = self.ramp >= 1.0
 
     def start_crossfade(self) -> None:
         """Blend from the last torque sent, over crossfade_s."""

@@ -22,17 +22,13 @@ class ArmShaping:
 
     def __init__(self, settings: ShapingSettings, dt: float) -> None:
         self.settings, self.dt = settings, dt
-        self.shaping_s: float | None = 0.0  # time spent shaping; None once the hand task is on
+        self.shaping = True  # the arm is being shaped (no hand task yet)
+        self.shaping_s = 0.0  # time spent shaping
         self._glided_s = 0.0  # how long the posture goal has been at the nominal
-
-    @property
-    def shaping(self) -> bool:
-        """The arm is being shaped (no hand task yet)."""
-        return self.shaping_s is not None
 
     def restart(self) -> None:
         """Shape the arm again at the next enable."""
-        self.shaping_s = 0.0
+        self.shaping, self.shaping_s = True, 0.0
 
     def update(self, error: np.ndarray, rate: np.ndarray, goal_at_nominal: bool) -> bool:
         """One tick while shaping: error (9,) rad and rate (9,) rad/s of the posture from its nominal;
@@ -45,6 +41,6 @@ class ArmShaping:
             or (self._glided_s >= s.at_rest_after_s and math.sqrt(rate @ rate) < s.posture_at_rest)
         )
         if shaped or self.shaping_s >= s.max_s:
-            self.shaping_s = None
+            self.shaping = False
             return True
         return False
