@@ -1,4 +1,5 @@
-"""How far one scenario's metrics spread: `python benchmarks/scenario_spread.py [NAME] [--speed V] [--runs N]`.
+"""How far one scenario's metrics spread: `python benchmarks/scenario_spread.py [NAME] [--speed V] [--runs N]
+[--tuning FILE]`.
 
 Runs slope-guide (or slope-goal) N times without the bridge, the start shifted by
 0.1 mm more each time, and prints every run's balance metrics and their
@@ -17,6 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from control_core.tuning import load_tuning
 from workstation.robot_link import LinkOptions
 from workstation.scenarios import metrics, slope_goal, slope_guide
 
@@ -24,10 +26,10 @@ KEYS = ("com_error_max_m", "com_error_rms_m", "min_wheel_normal_force_n", "headi
 SHIFT_M = 1e-4
 
 
-def one_run(args: tuple[str, float, float]) -> dict:
-    name, speed, start_x = args
+def one_run(args: tuple[str, float, float, str | None]) -> dict:
+    name, speed, start_x, tuning = args
     scenario = slope_guide if name == "slope-guide" else slope_goal
-    m = metrics(scenario(speed, LinkOptions(direct=True), start_x), name)
+    m = metrics(scenario(speed, LinkOptions(direct=True), start_x, load_tuning(tuning)), name)
     m["start_x"] = start_x
     return m
 
@@ -37,8 +39,9 @@ def main() -> None:
     parser.add_argument("name", nargs="?", default="slope-guide", choices=("slope-guide", "slope-goal"))
     parser.add_argument("--speed", type=float, default=0.35)
     parser.add_argument("--runs", type=int, default=6)
+    parser.add_argument("--tuning", help="the control core's settings over control_core/controller.toml's")
     args = parser.parse_args()
-    jobs = [(args.name, args.speed, k * SHIFT_M) for k in range(args.runs)]
+    jobs = [(args.name, args.speed, k * SHIFT_M, args.tuning) for k in range(args.runs)]
     with ProcessPoolExecutor(max_workers=2) as pool:
         runs = list(pool.map(one_run, jobs))
     print(f"{args.name} at {args.speed} m/s, {args.runs} runs, start shifted by {SHIFT_M * 1e3:.1f} mm each")

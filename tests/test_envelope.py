@@ -9,10 +9,8 @@ import pytest
 
 import models
 from control_core.intent import HandMode
-from workstation.envelope import DEFAULT_FRONT_M, Case, Row, grid, quick_grid, run_case, start_x, targets
+from workstation.envelope import DEFAULT_FRONT_M, Case, Row, grid, quick_grid, run_case, start_x, targets, worst_of
 from workstation.operator import GuidePath
-
-pytestmark = pytest.mark.slow  # closed-loop envelope cases
 
 
 def row(**values) -> Row:
@@ -82,6 +80,15 @@ def test_targets(case, values, failed):
     assert targets(case, row(**values)) == failed
 
 
+def test_a_case_over_shifted_starts_is_as_good_as_its_worst_run():
+    case = Case("lead", "slope8", speed=0.45)
+    runs = [row(com_max_mm=4.0, least_load_n=12.0), row(com_max_mm=5.5, zero_load_ms=3.0, least_load_n=0.0)]
+    worst = worst_of(runs, case)
+    assert (worst.com_max_mm, worst.com_max_best_mm, worst.least_load_n, worst.zero_load_ms) == (5.5, 4.0, 0.0, 3.0)
+    assert worst.starts == 2 and worst.failed == ["a wheel unloaded (3 ms)", "COM 5.5 mm > 5"]
+    assert worst_of([row(), row(tipped=True)], case).failed[0] == "tipped"
+
+
 def test_a_path_off_the_fall_line_moves_across_it_and_along_x_is_unchanged():
     terrain = models.terrain("slope8")
     start = np.array([0.5, 0.1, 1.0])
@@ -95,6 +102,7 @@ def test_a_path_off_the_fall_line_moves_across_it_and_along_x_is_unchanged():
     assert velocity == pytest.approx([0.0, 0.4, 0.0], abs=1e-9)
 
 
+@pytest.mark.slow  # a closed-loop case
 def test_a_small_push_on_the_standing_robot_is_ridden_out():
     r = run_case(Case("pull", "flat", force_n=20.0, direction_deg=0.0))
     assert r.failed == [] and not r.tipped and r.end_speed_mps < 0.02

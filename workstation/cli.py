@@ -52,7 +52,8 @@ def _scenario(args: argparse.Namespace) -> int:
 def _envelope(args: argparse.Namespace) -> int:
     from workstation.envelope import grid, quick_grid, run_envelope
 
-    rows = run_envelope(quick_grid() if args.quick else grid(), args.out, tuning=load_tuning(args.tuning))
+    cases = quick_grid() if args.quick else grid()
+    rows = run_envelope(cases, args.out, tuning=load_tuning(args.tuning), starts=args.starts, jobs=args.jobs)
     return 1 if any(r.failed for r in rows) else 0
 
 
@@ -193,6 +194,10 @@ def build_parser() -> argparse.ArgumentParser:
     envelope.add_argument("--quick", action="store_true", help="a few cases of each kind (a minute or two)")
     envelope.add_argument("--out", type=Path, help="write envelope.json into this folder")
     envelope.add_argument("--tuning", type=Path, help=TUNING_HELP)
+    envelope.add_argument(
+        "--starts", type=int, default=1, help="run each case from N starts 0.1 mm apart; its row is their worst"
+    )
+    envelope.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     envelope.set_defaults(run=_envelope)
     simulate = sub.add_parser(
         "simulate", help="run the MuJoCo stand-in drives on a topology's buses until stopped (Ctrl-C)"

@@ -21,8 +21,10 @@ tipped, realtime factor. TARGETS says what each case must meet.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import multiprocessing
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
@@ -38,6 +40,7 @@ from workstation.scenarios import (
     PERIOD_S,
     STAND_SETTLE_S,
     TIP_DEG,
+    ScenarioError,
     ScenarioRun,
     Script,
     check_writable,
@@ -133,6 +136,30 @@ class Row:
     tipped: bool
     realtime_factor: float
     failed: list[str] = field(default_factory=list)
+    starts: int = 1  # the runs this row is the worst of (the start shifted SHIFT_M apart)
+    com_max_best_mm: float = math.nan  # the smallest COM error max over those runs
+
+
+def worst_of(rows: list[Row], case: Case) -> Row:
+    """One row for runs of the same case from shifted starts: each measurement at its worst over them (the
+    realtime factor their median), the failures of that worst row, the best COM error max beside it."""
+    worst = Row(
+        case=rows[0].case,
+        com_max_mm=max(r.com_max_mm for r in rows),
+        com_rms_mm=max(r.com_rms_mm for r in rows),
+        least_load_n=min(r.least_load_n for r in rows),
+        zero_load_ms=max(r.zero_load_ms for r in rows),
+        heading_max_deg=max(r.heading_max_deg for r in rows),
+        hand_end_cm=max(r.hand_end_cm for r in rows),
+        travel_m=min(r.travel_m for r in rows),
+        end_speed_mps=max(r.end_speed_mps for r in rows),
+        tipped=any(r.tipped for r in rows),
+        realtime_factor=float(np.median([r.realtime_factor for r in rows])),
+        starts=len(rows),
+        com_max_best_mm=min(r.com_max_mm for r in rows),
+    )
+    worst.failed = targets(case, worst)
+    return worst
 
 
 def targets(case: Case, row: Row) -> list[str]:
@@ -239,9 +266,13 @@ def measure(run: ScenarioRun, case: Case) -> Row:
     return row
 
 
-def run_case(case: Case, tuning: Tuning | None = None) -> Row:
-    """One case, headless through the bridge in one process; tuning: the control core's (default: packaged)."""
-    with ScenarioRun.headless(case.scene, start_x(case), BRIDGE, tuning) as run:
+SHIFT_M = 1e-4  # m between the starts of one case's runs (--starts): the loop over the ramp's edges is chaotic
+
+
+def run_case(case: Case, tuning: Tuning | None = None, shift_m: float = 0.0) -> Row:
+    """One case, headless through the bridge in one process, the start shift_m further along world x; tuning:
+    the control core's (default: packaged)."""
+    with ScenarioRun.headless(case.scene, start_x(case) + shift_m, BRIDGE, tuning) as run:
         run.play(script(run, case))
         return measure(run, case)
 
@@ -256,29 +287,46 @@ def format_row(row: Row) -> str:
     """One printed line: mm, mm, N, ms, deg, cm, m, m/s, realtime factor, what failed."""
     hand = "" if math.isnan(row.hand_end_cm) else f"{row.hand_end_cm:.1f}"
     verdict = "ok" if not row.failed else "FAIL: " + "; ".join(row.failed)
+    spread = (
+        f" (COM max {row.com_max_best_mm:.2f}-{row.com_max_mm:.2f} over {row.starts} starts)" if row.starts > 1 else ""
+    )
     return (
         f"{row.case:<44} {row.com_max_mm:7.2f} {row.com_rms_mm:5.2f} {row.least_load_n:6.1f} "
         f"{row.zero_load_ms:5.0f} {row.heading_max_deg:5.2f} {hand:>5} {row.travel_m:6.2f} "
-        f"{row.end_speed_mps:6.3f} {row.realtime_factor:4.1f}  {verdict}"
+        f"{row.end_speed_mps:6.3f} {row.realtime_factor:4.1f}  {verdict}{spread}"
     )
 
 
+def _run(job: tuple[Case, Tuning, float]) -> Row:
+    return run_case(*job)
+
+
 def run_envelope(
-    cases: tuple[Case, ...], out: Path | None = None, echo=print, tuning: Tuning | None = None
+    cases: tuple[Case, ...],
+    out: Path | None = None,
+    echo=print,
+    tuning: Tuning | None = None,
+    starts: int = 1,
+    jobs: int = 1,
 ) -> list[Row]:
     """Run the cases, echo a row each and the summary; write envelope.json under out if given (with the tuning
-    the cases ran)."""
+    the cases ran). starts: runs a case from starts SHIFT_M apart, its row their worst; jobs: worker processes."""
     if out is not None:
         check_writable(out)
+    if not (1 <= starts <= 20 and 1 <= jobs <= 16):
+        raise ScenarioError(f"--starts {starts}, --jobs {jobs}: expected 1..20 starts and 1..16 jobs")
     tuning = load_tuning() if tuning is None else tuning
-    echo(f"tuning: {tuning.source}")
+    echo(f"tuning: {tuning.source}; {starts} start(s) a case, {SHIFT_M * 1e3:g} mm apart; {jobs} job(s)")
     echo("COM in mm, least wheel load in N, time at 0 N in ms, heading turn in deg, hand at phase ends in cm")
     echo(HEADER)
     rows, start = [], time.perf_counter()
-    for case in cases:
-        row = run_case(case, tuning)
-        rows.append(row)
-        echo(format_row(row))
+    runs = [(case, tuning, k * SHIFT_M) for case in cases for k in range(starts)]
+    with multiprocessing.get_context("fork").Pool(jobs) if jobs > 1 else contextlib.nullcontext() as pool:
+        results = pool.imap(_run, runs) if pool is not None else map(_run, runs)
+        for case in cases:
+            row = worst_of([next(results) for _ in range(starts)], case) if starts > 1 else next(results)
+            rows.append(row)
+            echo(format_row(row))
     failed = [r for r in rows if r.failed]
     echo(f"{len(rows) - len(failed)} of {len(rows)} cases hold the targets ({time.perf_counter() - start:.0f} s)")
     for r in failed:
