@@ -5,13 +5,16 @@
 - control_core/_dynamics.cpp: the per-tick model terms and the tasks' kinematics, on Pinocchio's
   C++ API, header-only (nothing links against Pinocchio's libraries).
 
-Everything else is in pyproject.toml. The headers come from the cmeel wheels that Pinocchio's own
-wheels are built from (libpinocchio, cmeel-boost, cmeel-eigen), build requirements.
+Their Python interface is pybind11's (control_core/_binding.hpp: its Eigen casters, read-only views of the
+kernels' output blocks, the project's exceptions). Everything else is in pyproject.toml. The headers come
+from pybind11 and from the cmeel wheels that Pinocchio's own wheels are built from (libpinocchio,
+cmeel-boost, cmeel-eigen), build requirements.
 """
 
 from importlib.metadata import distribution
 
-from setuptools import Extension, setup
+from pybind11.setup_helpers import Pybind11Extension
+from setuptools import setup
 
 
 def cmeel_include(dist: str) -> str:
@@ -20,7 +23,8 @@ def cmeel_include(dist: str) -> str:
 
 
 # -g0: no debug information (Python's own CFLAGS ask for -g, and Pinocchio's templates make that 100 MB).
-FLAGS = ["-std=c++17", "-O3", "-g0", "-DNDEBUG", "-fvisibility=hidden"]
+# Pybind11Extension adds the C++ standard (cxx_std) and -fvisibility=hidden.
+FLAGS = ["-O3", "-g0", "-DNDEBUG"]
 # Pinocchio's joint variant needs boost's MPL and fusion limits raised (what its CMake target exports).
 PINOCCHIO_DEFINES = [
     ("BOOST_MPL_LIMIT_LIST_SIZE", "30"),
@@ -32,14 +36,14 @@ PINOCCHIO_DEFINES = [
 EIGEN = cmeel_include("cmeel-eigen") + "/eigen3"
 
 
-def extension(name: str, include_dirs: list[str], **options) -> Extension:
-    """The Extension control_core.`name` from control_core/`name`.cpp, C++17 with FLAGS."""
-    return Extension(
+def extension(name: str, include_dirs: list[str], **options) -> Pybind11Extension:
+    """The extension control_core.`name` from control_core/`name`.cpp, C++17 with FLAGS."""
+    return Pybind11Extension(
         f"control_core.{name}",
         sources=[f"control_core/{name}.cpp"],
-        depends=["control_core/_buffer.hpp"],
+        depends=["control_core/_binding.hpp"],
         include_dirs=include_dirs,
-        language="c++",
+        cxx_std=17,
         extra_compile_args=FLAGS,
         **options,
     )

@@ -6,14 +6,18 @@
 // drifts with a few hundred multiplications. Through the Python bindings each quantity is a call of a
 // few microseconds and each task a hundred Python float operations: together more than a third of the
 // tick (benchmarks/control_step.py). Here one call computes them all into one block of doubles that
-// Python reads through numpy views (the object exports it read-only by the buffer protocol).
+// the object owns and Python reads through read-only numpy views (`views`, whose base is the object).
+// The Python interface is pybind11's (control_core/_binding.hpp): inputs arrive as Eigen references, a
+// wrong shape is a control_core.errors.ShapeError and a value out of range a ConfigError, both naming the
+// argument. control_core.reference.Workspace is the same on Pinocchio's Python bindings and numpy
+// (DREAMER_KERNELS=numpy). The sizes (nq, nv, the joints and frames) are the model's, at run time.
 //
 // The model is rebuilt from the Python model's joints and inertias (control_core.dynamics builds the
 // rows; tests/test_dynamics_kernel.py checks every output against Pinocchio's Python bindings), so no
 // C++ object crosses the boundary and nothing links against Pinocchio's libraries.
 //
 //   ws = Workspace(joints (nj, 30), frames (nf, 13), gravity (3,), armature (nv,))
-//   ws.layout: {name: (offset, rows, cols)} into the block of doubles
+//   ws.views: {name: read-only numpy view} of the outputs
 //   ws.update(q (nq,), v (nv,)); ws.update_positions(q)
 //   ws.task(kind, out (dim (nv + 2),)): a task's J (dim, nv, row-major), then x (dim,), then Jdot v (dim,)
 //     (TASK_* below; three C-contiguous parts, so that the level loop reads J as it is)
@@ -24,7 +28,7 @@
 // base (the free flyer's origin), the hand and the support centre, which the tasks read.
 // Frame quantities are LOCAL_WORLD_ALIGNED (origin at the point, axes of the world).
 
-#include "_buffer.hpp"
+#include "_binding.hpp"
 
 #include <pinocchio/algorithm/center-of-mass.hpp>
 #include <pinocchio/algorithm/compute-all-terms.hpp>
@@ -40,9 +44,14 @@
 
 namespace {
 
-using control_core::Buffer;
+namespace py = pybind11;
+using control_core::In;
+using control_core::Index;
+using control_core::raise;
 using control_core::RowMap;
 using control_core::RowMapMut;
+using control_core::shaped;
+using control_core::VecIn;
 namespace pin = pinocchio;
 
 enum JointKind { kFreeFlyer = 0, kRX = 1, kRY = 2, kRZ = 3, kRevolute = 4 };
@@ -59,16 +68,11 @@ struct Impl {
   Eigen::VectorXd q, v, zero;
   pin::Data::Matrix6x jac6;
   // Offsets into the block.
-  Py_ssize_t mass, bias, com, com_velocity, com_drift, com_jacobian, base, heading;
-  std::vector<Py_ssize_t> position, rotation, jacobian, velocity, drift;
+  Index mass, bias, com, com_velocity, com_drift, com_jacobian, base, heading;
+  std::vector<Index> position, rotation, jacobian, velocity, drift;
 
-  Py_ssize_t add(const std::string& name, Py_ssize_t rows, Py_ssize_t cols) { return block.add(name, rows, cols); }
-  double* at(Py_ssize_t offset) { return block.at(offset); }
-};
-
-struct WorkspaceObject {
-  PyObject_HEAD
-  Impl* impl;
+  Index add(const std::string& name, Index rows, Index cols) { return block.add(name, rows, cols); }
+  double* at(Index offset) { return block.at(offset); }
 };
 
 pin::SE3 placement_of(const double* r) {
@@ -76,17 +80,17 @@ pin::SE3 placement_of(const double* r) {
   return pin::SE3(rot, Eigen::Vector3d(r[9], r[10], r[11]));
 }
 
-bool build_model(Impl& w, const Buffer& joints, const Buffer& frames, const double* gravity, Buffer& armature) {
+// The model from the joint and frame rows (the file's header states them); a ConfigError naming the
+// row for one Pinocchio cannot take.
+void build_model(Impl& w, const In& joints, const In& frames, const VecIn& gravity, const VecIn& armature) {
   pin::Model& m = w.model;
-  for (Py_ssize_t i = 0; i < joints.rows(); ++i) {
-    const double* row = joints.data() + i * kJointColumns;
+  for (Index i = 0; i < joints.rows(); ++i) {
+    const double* row = joints.data() + i * joints.outerStride();
     const int kind = static_cast<int>(row[0]);
     const double parent = row[1];
+    const std::string where = "joint row " + std::to_string(i);
     if (!(parent >= 0 && parent <= static_cast<double>(m.njoints - 1) && parent == std::floor(parent))) {
-      PyErr_Format(PyExc_ValueError, "joint row %zd: parent %s is not a joint before it (0..%d)", i,
-                   control_core::number(parent).c_str(),
-                   m.njoints - 1);
-      return false;
+      raise("ConfigError", where + " parent", parent, "a joint before it (0.." + std::to_string(m.njoints - 1) + ")");
     }
     const pin::SE3 placement = placement_of(row + 2);
     const std::string name = "joint_" + std::to_string(i + 1);
@@ -102,35 +106,25 @@ bool build_model(Impl& w, const Buffer& joints, const Buffer& frames, const doub
                         name);
         break;
       default:
-        PyErr_Format(PyExc_ValueError, "joint row %zd: kind %s is none of 0..4 (free flyer, RX, RY, RZ, revolute)",
-                     i, control_core::number(row[0]).c_str());
-        return false;
+        raise("ConfigError", where + " kind", row[0], "0..4 (free flyer, RX, RY, RZ, revolute)");
     }
     Eigen::Matrix3d inertia = RowMap(row + 21, 3, 3);
     m.appendBodyToJoint(id, pin::Inertia(row[17], Eigen::Vector3d(row[18], row[19], row[20]), pin::Symmetric3(inertia)));
   }
-  if (armature.rows() != m.nv) {
-    PyErr_Format(PyExc_ValueError, "armature: %zd entries for a model of nv %d", armature.rows(), m.nv);
-    return false;
-  }
-  m.armature = Eigen::Map<const Eigen::VectorXd>(armature.data(), m.nv);
+  shaped(armature, "armature", m.nv, 1);
+  m.armature = armature;
   m.gravity = pin::Motion(Eigen::Vector3d(gravity[0], gravity[1], gravity[2]), Eigen::Vector3d::Zero());
-  if (frames.rows() < 3) {
-    PyErr_Format(PyExc_ValueError, "frames: %zd rows, the base, hand and support centre at least", frames.rows());
-    return false;
-  }
-  for (Py_ssize_t k = 0; k < frames.rows(); ++k) {
-    const double* row = frames.data() + k * kFrameColumns;
+  if (frames.rows() < 3) raise("ConfigError", "frames", frames.rows(), "3 rows or more: the base, hand and support centre");
+  for (Index k = 0; k < frames.rows(); ++k) {
+    const double* row = frames.data() + k * frames.outerStride();
     if (!(row[0] >= 0 && row[0] <= static_cast<double>(m.njoints - 1) && row[0] == std::floor(row[0]))) {
-      PyErr_Format(PyExc_ValueError, "frame row %zd: parent joint %s is not in 0..%d", k,
-                   control_core::number(row[0]).c_str(), m.njoints - 1);
-      return false;
+      raise("ConfigError", "frame row " + std::to_string(k) + " parent joint", row[0],
+            "a joint (0.." + std::to_string(m.njoints - 1) + ")");
     }
     const auto parent = static_cast<pin::JointIndex>(row[0]);
     w.frames.push_back(m.addFrame(
         pin::Frame("frame_" + std::to_string(k), parent, placement_of(row + 1), pin::OP_FRAME), false));
   }
-  return true;
 }
 
 void build_layout(Impl& w) {
@@ -335,123 +329,78 @@ void base_task(Impl& w, double* jac, double* x, double* drift) {
 
 constexpr int kTaskDims[] = {2, 3, 3, 3, 1};
 
-int workspace_init(WorkspaceObject* self, PyObject* args, PyObject* kwargs) {
-  static const char* names[] = {"joints", "frames", "gravity", "armature", nullptr};
-  PyObject *j_obj, *f_obj, *g_obj, *a_obj;
-  if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOO", const_cast<char**>(names), &j_obj, &f_obj, &g_obj,
-                                   &a_obj)) {
-    return -1;
+class Workspace {
+ public:
+  Workspace(const In& joints, const In& frames, const VecIn& gravity, const VecIn& armature) {
+    shaped(joints, "joints", -1, kJointColumns);
+    shaped(frames, "frames", -1, kFrameColumns);
+    shaped(gravity, "gravity", 3, 1);
+    try {
+      build_model(w, joints, frames, gravity, armature);
+      w.data = std::make_unique<pin::Data>(w.model);
+    } catch (const std::exception& e) {
+      if (dynamic_cast<const py::error_already_set*>(&e) != nullptr) throw;
+      raise("ConfigError", "Workspace model", std::string(e.what()), "a model Pinocchio accepts");
+    }
+    w.q = pin::neutral(w.model);
+    w.v = w.zero = Eigen::VectorXd::Zero(w.model.nv);
+    w.jac6 = pin::Data::Matrix6x::Zero(6, w.model.nv);
+    build_layout(w);
   }
-  Buffer joints, frames, gravity, armature;
-  if (!joints.get(j_obj, "joints", -1, kJointColumns, false) || !frames.get(f_obj, "frames", -1, kFrameColumns, false) ||
-      !gravity.get(g_obj, "gravity", 3, 1, false) || !armature.get(a_obj, "armature", -1, 1, false)) {
-    return -1;
+
+  void update(const VecIn& q, const VecIn& v) {
+    w.q = shaped(q, "q", w.model.nq, 1);
+    w.v = shaped(v, "v", w.model.nv, 1);
+    update_all(w);
   }
-  if (!control_core::first_init(self)) return -1;
-  auto w = std::make_unique<Impl>();
-  try {
-    if (!build_model(*w, joints, frames, gravity.data(), armature)) return -1;
-    w->data = std::make_unique<pin::Data>(w->model);
-    w->q = pin::neutral(w->model);
-    w->v = w->zero = Eigen::VectorXd::Zero(w->model.nv);
-    w->jac6 = pin::Data::Matrix6x::Zero(6, w->model.nv);
-    build_layout(*w);
-  } catch (const std::exception& e) {
-    PyErr_Format(PyExc_ValueError, "Workspace: Pinocchio refused the model: %s", e.what());
-    return -1;
+
+  void update_positions(const VecIn& q) {
+    w.q = shaped(q, "q", w.model.nq, 1);
+    pin::centerOfMass(w.model, *w.data, w.q, false);  // the forward kinematics, then the COM
+    pin::updateFramePlacements(w.model, *w.data);
+    write_positions(w);
   }
-  self->impl = w.release();
-  return 0;
-}
 
-bool read_q(Impl& w, PyObject* q_obj) {
-  Buffer q;
-  if (!q.get(q_obj, "q", w.model.nq, 1, false)) return false;
-  w.q = Eigen::Map<const Eigen::VectorXd>(q.data(), w.model.nq);
-  return true;
-}
-
-PyObject* workspace_update(WorkspaceObject* self, PyObject* args) {
-  PyObject *q_obj, *v_obj;
-  if (!PyArg_ParseTuple(args, "OO", &q_obj, &v_obj)) return nullptr;
-  Impl* w = control_core::impl_of(self);
-  if (w == nullptr || !read_q(*w, q_obj)) return nullptr;
-  Buffer v;
-  if (!v.get(v_obj, "v", w->model.nv, 1, false)) return nullptr;
-  w->v = Eigen::Map<const Eigen::VectorXd>(v.data(), w->model.nv);
-  update_all(*w);
-  Py_RETURN_NONE;
-}
-
-PyObject* workspace_update_positions(WorkspaceObject* self, PyObject* args) {
-  PyObject* q_obj;
-  if (!PyArg_ParseTuple(args, "O", &q_obj)) return nullptr;
-  Impl* w = control_core::impl_of(self);
-  if (w == nullptr || !read_q(*w, q_obj)) return nullptr;
-  pin::centerOfMass(w->model, *w->data, w->q, false);  // the forward kinematics, then the COM
-  pin::updateFramePlacements(w->model, *w->data);
-  write_positions(*w);
-  Py_RETURN_NONE;
-}
-
-PyObject* workspace_task(WorkspaceObject* self, PyObject* args) {
-  int kind;
-  PyObject* out_obj;
-  if (!PyArg_ParseTuple(args, "iO", &kind, &out_obj)) return nullptr;
-  Impl* w = control_core::impl_of(self);
-  if (w == nullptr) return nullptr;
-  if (kind < kCom || kind > kHeading) {
-    PyErr_Format(PyExc_ValueError, "task kind %d: must be in [%d, %d]", kind, kCom, kHeading);
-    return nullptr;
+  void task(int kind, const py::handle& out_obj) {
+    if (kind < kCom || kind > kHeading) {
+      raise("ConfigError", "task kind", kind, std::to_string(kCom) + ".." + std::to_string(kHeading));
+    }
+    const int dim = kTaskDims[kind], nv = w.model.nv;
+    auto out = control_core::output(out_obj, "out", dim * (nv + 2), 1);
+    double *jac = out.data(), *x = jac + dim * nv, *drift = x + dim;
+    switch (kind) {
+      case kCom: com_task(w, jac, x, drift); break;
+      case kHandGuide: hand_guide_task(w, jac, x, drift); break;
+      case kHandWorld: hand_world_task(w, jac, x, drift); break;
+      case kBase: base_task(w, jac, x, drift); break;
+      default: heading_task(w, jac, x, drift); break;
+    }
   }
-  Buffer out;
-  const int dim = kTaskDims[kind], nv = w->model.nv;
-  if (!out.get(out_obj, "out", dim * (nv + 2), 1, true)) return nullptr;
-  double *jac = out.data(), *x = jac + dim * nv, *drift = x + dim;
-  switch (kind) {
-    case kCom: com_task(*w, jac, x, drift); break;
-    case kHandGuide: hand_guide_task(*w, jac, x, drift); break;
-    case kHandWorld: hand_world_task(*w, jac, x, drift); break;
-    case kBase: base_task(*w, jac, x, drift); break;
-    default: heading_task(*w, jac, x, drift); break;
-  }
-  Py_RETURN_NONE;
-}
 
-PyMethodDef workspace_methods[] = {
-    {"update", reinterpret_cast<PyCFunction>(workspace_update), METH_VARARGS,
-     "update(q (nq,), v (nv,)): every term of the tick"},
-    {"update_positions", reinterpret_cast<PyCFunction>(workspace_update_positions), METH_VARARGS,
-     "update_positions(q (nq,)): placements, the COM and the base's rotation and position alone"},
-    {"task", reinterpret_cast<PyCFunction>(workspace_task), METH_VARARGS,
-     "task(kind, out (dim (nv + 2),)): a task's J (dim, nv), x (dim,) and Jdot v (dim,) (kinds: TASK_COM, ...)"},
-    {nullptr, nullptr, 0, nullptr}};
-
-PyTypeObject WorkspaceType = {PyVarObject_HEAD_INIT(nullptr, 0)};
-
-PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_dynamics",
-                          "The per-tick model terms and the tasks' kinematics, compiled.", -1, nullptr};
+  Impl w;
+  control_core::Block& block = w.block;
+};
 
 }  // namespace
 
-PyMODINIT_FUNC PyInit__dynamics() {
-  control_core::define_type(
-      &WorkspaceType, "control_core._dynamics.Workspace",
-      "Workspace(joints, frames, gravity, armature): Pinocchio's per-tick terms (control_core.dynamics)",
-      workspace_init, workspace_methods);
-  control_core::export_block<WorkspaceObject>(&WorkspaceType);
-  PyObject* m = control_core::module_with_type(&module_def, &WorkspaceType, "Workspace");
-  if (m == nullptr) return nullptr;
+PYBIND11_MODULE(_dynamics, m) {
+  m.doc() = "The per-tick model terms and the tasks' kinematics, compiled.";
+  py::class_<Workspace> workspace(
+      m, "Workspace", "Workspace(joints, frames, gravity, armature): Pinocchio's per-tick terms (control_core.dynamics)");
+  workspace
+      .def(py::init<const In&, const In&, const VecIn&, const VecIn&>(), py::arg("joints"), py::arg("frames"),
+           py::arg("gravity"), py::arg("armature"))
+      .def("update", &Workspace::update, py::arg("q"), py::arg("v"), "update(q (nq,), v (nv,)): every term of the tick")
+      .def("update_positions", &Workspace::update_positions, py::arg("q"),
+           "update_positions(q (nq,)): placements, the COM and the base's rotation and position alone")
+      .def("task", &Workspace::task, py::arg("kind"), py::arg("out"),
+           "task(kind, out (dim (nv + 2),)): a task's J (dim, nv), x (dim,) and Jdot v (dim,) (kinds: TASK_COM, ...)");
+  control_core::bind_views<Workspace>(workspace);
   const std::pair<const char*, int> constants[] = {
-      {"FREE_FLYER", kFreeFlyer}, {"RX", kRX},           {"RY", kRY},
-      {"RZ", kRZ},                {"REVOLUTE", kRevolute}, {"TASK_COM", kCom},
-      {"TASK_HAND_GUIDE", kHandGuide}, {"TASK_HAND_WORLD", kHandWorld}, {"TASK_BASE", kBase},
-      {"TASK_HEADING", kHeading}};
-  for (const auto& [name, value] : constants) {
-    if (PyModule_AddIntConstant(m, name, value) < 0) {
-      Py_DECREF(m);
-      return nullptr;
-    }
-  }
-  return m;
+      {"FREE_FLYER", kFreeFlyer},      {"RX", kRX},
+      {"RY", kRY},                     {"RZ", kRZ},
+      {"REVOLUTE", kRevolute},         {"TASK_COM", kCom},
+      {"TASK_HAND_GUIDE", kHandGuide}, {"TASK_HAND_WORLD", kHandWorld},
+      {"TASK_BASE", kBase},            {"TASK_HEADING", kHeading}};
+  for (const auto& [name, value] : constants) m.attr(name) = value;
 }

@@ -5,7 +5,7 @@
 // call of a few microseconds, and the loop cost more than the rest of the tick
 // (control_core.controller's docstring states the algebra; benchmarks/control_step.py
 // measures it). Everything stays in fixed-capacity, stack-allocated Eigen
-// matrices: no allocation on the 1 kHz path.
+// matrices: no allocation in the arithmetic of the 1 kHz path.
 //
 // The Python side keeps what is not arithmetic: the tasks and their references, which depend on
 // each level's coordinate and rate only, run between the two calls of a tick. The posture's
@@ -29,163 +29,55 @@
 //
 // One call for the whole loop: through one call per level and step, the calls' parsing cost more
 // than their arithmetic.
-// Arrays are C-contiguous float64 (yields: False, True, or a (dim,) bool array);
-// anything else is refused with a TypeError naming the argument, before anything is computed.
+// The Python interface is pybind11's (control_core/_binding.hpp): inputs arrive as Eigen references
+// (copied once when not C-contiguous float64), outputs are writable C-contiguous float64 arrays (yields:
+// False, True, or a (dim,) bool array); a wrong shape is a control_core.errors.ShapeError and a value out
+// of range a ConfigError, both naming the argument, raised before anything is computed.
+// control_core.reference.Hierarchy is the same loop in numpy (DREAMER_KERNELS=numpy runs the
+// controller on it).
+//
+// n_act is a run-time size, 1..16. For 12 (Dreamer's actuated joints) the torque space and each level's
+// size are compile-time sizes (one instantiation per level size, 1..12); any other n_act runs one
+// instantiation of dynamic sizes with fixed capacities (still no allocation). The fixed one is what the
+// controller runs: the dynamic one costs FIGURE more per control step at n_act = 12
+// (benchmarks/control_step.py, interleaved A/B).
 
-#include "_buffer.hpp"
+#include "_binding.hpp"
 
 #include <Eigen/Dense>
 #include <algorithm>
 #include <array>
 #include <cmath>
 #include <limits>
+#include <memory>
 #include <string>
-#include <string_view>
 #include <utility>
 
 namespace {
 
-// The torque space is Dreamer's 12 actuated joints, fixed at compile time, and each level's size a
-// template argument (solve() dispatches on it), so that a level's products are fixed-size lazy
-// products, unrolled: as products of dynamic size, or of fixed sizes over 8, Eigen runs them through
-// its blocked GEMM, whose packing cost more than the arithmetic at these sizes (under callgrind, its
-// kernel was the tick's largest compiled function).
-constexpr int kN = 12;
+namespace py = pybind11;
+using control_core::In;
+using control_core::VecIn;
+using control_core::Index;
+using control_core::number;
+using control_core::raise;
+using control_core::RowMap;
+using control_core::RowMapMut;
+using control_core::shaped;
+
+constexpr int kDreamerN = 12;  // Dreamer's actuated joints: the torque space of the fixed-size instantiation
+constexpr int kMaxN = 16;      // the largest torque space (and level) of the dynamic-size one
 constexpr int kMaxRows = 32;
 constexpr int kMaxVelocities = 32;  // nv
 
+// A size's compile-time capacity: the size itself, or `max` for a dynamic one.
+constexpr int cap(int size, int max) { return size == Eigen::Dynamic ? max : size; }
+
 template <int MaxRows, int MaxCols>
 using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor, MaxRows, MaxCols>;
-template <int Cols>
-using Stacked = Eigen::Matrix<double, Eigen::Dynamic, Cols, Eigen::RowMajor, kMaxRows, Cols>;  // rows: the levels'
-using Square = Eigen::Matrix<double, kN, kN, Eigen::RowMajor>;
-using control_core::Buffer;
-using control_core::RowMap;
-using control_core::RowMapMut;
-
-struct HierarchyObject {
-  PyObject_HEAD
-  double rank_rtol;  // eigenvalues below this fraction of the largest are zero (control_core.linalg.RANK_RTOL)
-  double phi_enter;  // a direction enters Phi at phi_enter t s_max (control_core.linalg.PHI_ENTER)
-  int rows, row;     // stacked task rows, and the first row of the current level
-  bool has_null;     // false above the first level: N*_prec = I
-  Stacked<kN> j, j_phi;
-  Stacked<3> biases;
-  Eigen::Matrix<double, kMaxRows, 1> sizes, xdot;  // per stacked row: its size (start()) and its rate J v
-  Square phi, null;
-  Eigen::Matrix<double, kN, 3, Eigen::RowMajor> cols;
-  // The self-motion level's projector of the last tick and its rank (-1: none), for Phi_dot.
-  Mat<kN, kN> prev_proj;
-  int prev_rank;
-};
-
-int hierarchy_init(HierarchyObject* self, PyObject* args, PyObject* kwargs) {
-  static const char* names[] = {"n_act", "rank_rtol", "phi_enter", nullptr};
-  int n;
-  double rtol, enter;
-  if (!PyArg_ParseTupleAndKeywords(args, kwargs, "idd", const_cast<char**>(names), &n, &rtol, &enter)) return -1;
-  if (n != kN) {
-    PyErr_Format(PyExc_ValueError, "n_act %d: must be %d (the kernel is compiled for Dreamer's actuated joints)", n,
-                 kN);
-    return -1;
-  }
-  if (!(rtol >= 0.0 && rtol < 1.0)) {
-    PyErr_Format(PyExc_ValueError, "rank_rtol %s: must be in [0, 1)", control_core::number(rtol).c_str());
-    return -1;
-  }
-  if (!(enter >= 1.0 && enter < 1e3)) {
-    PyErr_Format(PyExc_ValueError, "phi_enter %s: must be in [1, 1000)", control_core::number(enter).c_str());
-    return -1;
-  }
-  new (&self->j) decltype(self->j)();  // the Eigen members of a C-allocated object: constructed in place
-  new (&self->j_phi) decltype(self->j_phi)();
-  new (&self->biases) decltype(self->biases)();
-  new (&self->sizes) decltype(self->sizes)();
-  new (&self->xdot) decltype(self->xdot)();
-  new (&self->phi) decltype(self->phi)();
-  new (&self->null) decltype(self->null)();
-  new (&self->cols) decltype(self->cols)();
-  new (&self->prev_proj) decltype(self->prev_proj)();
-  self->prev_rank = -1;
-  self->rank_rtol = rtol;
-  self->phi_enter = enter;
-  self->rows = self->row = 0;
-  self->has_null = false;
-  self->cols.setZero();
-  return 0;
-}
-
-// Stacks the levels' rows: J* = J G, their rates J v and the three columns' biases J* c - Jdot v.
-PyObject* hierarchy_start(HierarchyObject* self, PyObject* args) {
-  PyObject *jacs_obj, *drifts_obj, *g_obj, *v_obj, *phi_obj, *c_obj, *xdot_obj;
-  if (!PyArg_ParseTuple(args, "OOOOOOO", &jacs_obj, &drifts_obj, &g_obj, &v_obj, &phi_obj, &c_obj, &xdot_obj)) {
-    return nullptr;
-  }
-  const int n = kN;
-  Buffer gb, vb, pb, cb, xb;
-  if (!gb.get(g_obj, "unbar", -1, n, false)) return nullptr;
-  const Py_ssize_t nv = gb.rows();
-  if (nv < n || nv > kMaxVelocities) {
-    PyErr_Format(PyExc_ValueError, "unbar: %zd rows, must be in [%d, %d]", nv, n, kMaxVelocities);
-    return nullptr;
-  }
-  if (!vb.get(v_obj, "v", nv, 1, false) || !pb.get(phi_obj, "phi", n, n, false) ||
-      !cb.get(c_obj, "bias_columns", n, 3, false)) {
-    return nullptr;
-  }
-  PyObject* jacs = PySequence_Fast(jacs_obj, "jacobians: a sequence of (dim, nv) arrays is required");
-  if (jacs == nullptr) return nullptr;
-  PyObject* drifts = PySequence_Fast(drifts_obj, "drifts: a sequence of (dim,) arrays is required");
-  if (drifts == nullptr) {
-    Py_DECREF(jacs);
-    return nullptr;
-  }
-  const Py_ssize_t levels = PySequence_Fast_GET_SIZE(jacs);
-  bool ok = levels == PySequence_Fast_GET_SIZE(drifts);
-  if (!ok) {
-    PyErr_Format(PyExc_ValueError, "%zd jacobians and %zd drifts: one of each per level", levels,
-                 PySequence_Fast_GET_SIZE(drifts));
-  }
-  Mat<kMaxRows, kMaxVelocities> stacked(kMaxRows, nv);
-  Eigen::Matrix<double, kMaxRows, 1> drift;
-  Py_ssize_t rows = 0;
-  for (Py_ssize_t k = 0; ok && k < levels; ++k) {
-    Buffer jb, db;
-    const std::string jname = "jacobians[" + std::to_string(k) + "]", dname = "drifts[" + std::to_string(k) + "]";
-    ok = jb.get(PySequence_Fast_GET_ITEM(jacs, k), jname.c_str(), -1, nv, false);
-    if (ok && (jb.rows() < 1 || rows + jb.rows() > kMaxRows)) {
-      PyErr_Format(PyExc_ValueError, "%s: %zd rows after %zd: at most %d rows in all", jname.c_str(), jb.rows(), rows,
-                   kMaxRows);
-      ok = false;
-    }
-    ok = ok && db.get(PySequence_Fast_GET_ITEM(drifts, k), dname.c_str(), jb.rows(), 1, false);
-    if (ok) {
-      stacked.middleRows(rows, jb.rows()) = RowMap(jb.data(), jb.rows(), nv);
-      drift.segment(rows, jb.rows()) = Eigen::Map<const Eigen::VectorXd>(db.data(), jb.rows());
-      rows += jb.rows();
-    }
-  }
-  Py_DECREF(jacs);
-  Py_DECREF(drifts);
-  if (!ok) return nullptr;
-  if (rows < 1) {
-    PyErr_SetString(PyExc_ValueError, "jacobians: at least one level");
-    return nullptr;
-  }
-  if (!xb.get(xdot_obj, "xdot_out", rows, 1, true)) return nullptr;
-  const Eigen::Map<const Eigen::VectorXd> v(vb.data(), nv);
-  self->xdot.head(rows).noalias() = stacked.topRows(rows) * v;
-  Eigen::Map<Eigen::VectorXd>(xb.data(), rows) = self->xdot.head(rows);
-  self->rows = static_cast<int>(rows);
-  self->j.noalias() = stacked.topRows(rows) * RowMap(gb.data(), nv, n);
-  self->phi = RowMap(pb.data(), n, n);
-  self->biases.noalias() = self->j * RowMap(cb.data(), n, 3);
-  self->biases.colwise() -= drift.head(rows);
-  self->j_phi.noalias() = self->j * self->phi;
-  // trace(J*_k phi* J*_k^T) per row: the size of each level before projection (tells round-off from room).
-  self->sizes.head(rows) = self->j_phi.cwiseProduct(self->j).rowwise().sum();
-  Py_RETURN_NONE;
-}
+// Eigen's default storage order for R x C, with capacity MaxR x MaxC.
+template <int R, int C, int MaxR = R, int MaxC = C>
+using Small = Eigen::Matrix<double, R, C, (R == 1 && C != 1) ? Eigen::RowMajor : Eigen::ColMajor, MaxR, MaxC>;
 
 // The posture's self-motion law (control_core.posture states it and its Lyapunov property):
 // v = (ke Phi X - kp xdot + Phi_dot X) / kv with X = -kp e - kv xdot.
@@ -193,48 +85,17 @@ template <typename P, typename D>
 void self_motion_law(const P& phi, const D& phi_dot, const double* error, const double* xdot, double kp, double kv,
                      double ke, double* out) {
   const int dim = static_cast<int>(phi.rows());
-  using Vec = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kN, 1>;
+  using Vec = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxN, 1>;
   const Eigen::Map<const Eigen::VectorXd> e(error, dim), rate(xdot, dim);
   const Vec x = -kp * e - kv * rate;
   Eigen::Map<Eigen::VectorXd>(out, dim) = (ke * (phi * x) - kp * rate + phi_dot * x) / kv;
-}
-
-PyObject* hierarchy_forget(HierarchyObject* self, PyObject*) {
-  self->prev_rank = -1;
-  Py_RETURN_NONE;
-}
-
-// posture.self_motion_acceleration: the same law for a given Phi and Phi_dot.
-PyObject* self_motion(PyObject*, PyObject* args) {
-  PyObject *p_obj, *d_obj, *e_obj, *x_obj, *o_obj;
-  double kp, kv, ke;
-  if (!PyArg_ParseTuple(args, "OOOOdddO", &p_obj, &d_obj, &e_obj, &x_obj, &kp, &kv, &ke, &o_obj)) return nullptr;
-  Buffer phi, phi_dot, error, xdot, out;
-  if (!phi.get(p_obj, "phi", -1, -1, false)) return nullptr;
-  const Py_ssize_t dim = phi.rows();
-  if (dim < 1 || dim > kN || phi.cols() != dim) {
-    PyErr_Format(PyExc_ValueError, "phi: (%zd, %zd), a square matrix of at most %d rows", dim, phi.cols(),
-                 kN);
-    return nullptr;
-  }
-  if (!phi_dot.get(d_obj, "phi_dot", dim, dim, false) || !error.get(e_obj, "error", dim, 1, false) ||
-      !xdot.get(x_obj, "xdot", dim, 1, false) || !out.get(o_obj, "out", dim, 1, true)) {
-    return nullptr;
-  }
-  if (!(kv > 0.0)) {
-    PyErr_Format(PyExc_ValueError, "kv %s: must be > 0", control_core::number(kv).c_str());
-    return nullptr;
-  }
-  self_motion_law(RowMap(phi.data(), dim, dim), RowMap(phi_dot.data(), dim, dim), error.data(), xdot.data(), kp, kv,
-                  ke, out.data());
-  Py_RETURN_NONE;
 }
 
 // One level of solve(), checked before the loop runs.
 struct Level {
   int dim;
   double threshold;
-  bool yields[kN];  // per row: its columns 0 and 1 take column 2's value (the hold without the external force)
+  bool yields[kMaxN];  // per row: its columns 0 and 1 take column 2's value (the hold without the external force)
 };
 
 // The self-motion law's inputs (the error of its level, its gains and the period).
@@ -243,226 +104,374 @@ struct SelfMotion {
   double kp, kv, ke, dt;
 };
 
-// yields: False, True or a (dim,) bool array, into out (dim); false with a TypeError naming the level.
-bool parse_yields(PyObject* obj, int dim, Py_ssize_t level, bool* out) {
-  if (obj == Py_True || obj == Py_False) {
-    std::fill(out, out + dim, obj == Py_True);
-    return true;
+using Stack = Mat<kMaxRows, kMaxVelocities>;
+
+// The level loop on checked arguments, for some torque space size.
+class Loop {
+ public:
+  virtual ~Loop() = default;
+  // jac (rows, nv) and drift (rows,): the levels' stacked J and Jdot v; v (nv,), unbar (nv, n), phi (n, n),
+  // columns (n, 3); the rates J v into xdot (rows,).
+  virtual void start(const Stack& jac, const Eigen::Matrix<double, kMaxRows, 1>& drift, int rows, const In& unbar,
+                     const VecIn& v, const In& phi, const In& columns, double* xdot) = 0;
+  // The levels in priority order (rows in all: start()'s), a_ref (rows,), per level a projector output or
+  // nullptr, the self-motion level (-1: none); cols_out (n, 3) and the ranks.
+  virtual void solve(const Level* levels, int count, double* a_ref, int sm_level, const SelfMotion& sm,
+                     double* const* projectors, double* cols_out, int* ranks) = 0;
+  virtual void forget() = 0;
+};
+
+// The loop for N actuated joints: N fixed (Dreamer's 12), or Eigen::Dynamic up to kMaxN. A level's size
+// is a template argument too where N is fixed (Dim 1..N; solve() dispatches on it), so that its products
+// are fixed-size lazy products, unrolled: as products of dynamic size, or of fixed sizes over 8, Eigen
+// runs them through its blocked GEMM, whose packing costs more than the arithmetic at these sizes.
+template <int N>
+class LoopOf final : public Loop {
+  static constexpr int MaxN = cap(N, kMaxN);
+  template <int Cols, int MaxCols = Cols>
+  using Stacked = Eigen::Matrix<double, Eigen::Dynamic, Cols, Eigen::RowMajor, kMaxRows, MaxCols>;
+  using Square = Eigen::Matrix<double, N, N, Eigen::RowMajor, MaxN, MaxN>;
+
+ public:
+  LoopOf(int n, double rank_rtol, double phi_enter) : n_(n), rank_rtol_(rank_rtol), phi_enter_(phi_enter) {
+    cols_.setZero(n, 3);
   }
-  Py_buffer view;
-  const bool ok = PyObject_GetBuffer(obj, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0;
-  const bool fits = ok && view.itemsize == 1 && view.format != nullptr && std::string_view(view.format) == "?" &&
-                    view.len == dim;
-  if (fits) std::copy_n(static_cast<const bool*>(view.buf), dim, out);
-  if (ok) PyBuffer_Release(&view);
-  if (!fits) {
-    PyErr_Clear();
-    PyErr_Format(PyExc_TypeError, "levels[%zd] yields: False, True or a (%d,) bool array", level, dim);
+
+  void start(const Stack& jac, const Eigen::Matrix<double, kMaxRows, 1>& drift, int rows, const In& unbar,
+             const VecIn& v, const In& phi, const In& columns, double* xdot) override {
+    xdot_.head(rows).noalias() = jac.topRows(rows) * v;
+    Eigen::Map<Eigen::VectorXd>(xdot, rows) = xdot_.head(rows);
+    rows_ = rows;
+    j_.noalias() = jac.topRows(rows) * unbar;
+    phi_ = phi;
+    biases_.noalias() = j_ * columns;
+    biases_.colwise() -= drift.head(rows);
+    j_phi_.noalias() = j_ * phi_;
+    // trace(J*_k phi* J*_k^T) per row: the size of each level before projection (tells round-off from room).
+    sizes_.head(rows) = j_phi_.cwiseProduct(j_).rowwise().sum();
   }
-  return fits;
+
+  void solve(const Level* levels, int count, double* a_ref, int sm_level, const SelfMotion& sm,
+             double* const* projectors, double* cols_out, int* ranks) override {
+    cols_.setZero(n_, 3);
+    row_ = 0;
+    has_null_ = false;
+    for (int k = 0; k < count; ++k) {
+      const Level& level = levels[k];
+      const bool last = k == count - 1;  // the last level's null space: unused
+      const SelfMotion* law = k == sm_level ? &sm : nullptr;
+      if constexpr (N == Eigen::Dynamic) {
+        ranks[k] = run_level<Eigen::Dynamic>(level, a_ref + row_, last, law, projectors[k]);
+      } else {
+        static constexpr auto kLevels = level_functions(std::make_integer_sequence<int, N>());  // run_level<1..N>
+        ranks[k] = (this->*kLevels[level.dim - 1])(level, a_ref + row_, last, law, projectors[k]);
+      }
+    }
+    RowMapMut(cols_out, n_, 3) = cols_;
+  }
+
+  void forget() override { prev_rank_ = -1; }
+
+ private:
+  // One level of Dim rows at row_, and its rank: the damped pseudo-inverse of its metric
+  // (control_core.linalg.psd_pinv's rule; NaN throughout for a non-finite metric), the self-motion law
+  // on its projector if sm is set (written into a_ref), the projector into proj_out unless null, its
+  // torque on the three columns, and the null space for the levels below it unless last.
+  template <int Dim>
+  int run_level(const Level& level, double* a_ref, bool last, const SelfMotion* sm, double* proj_out) {
+    constexpr int MaxDim = cap(Dim, MaxN);
+    const int dim = level.dim;
+    using Dd = Small<Dim, Dim, MaxDim, MaxDim>;
+    Small<Dim, N, MaxDim, MaxN> j_prec;
+    if (has_null_) {
+      j_prec = j_.template middleRows<Dim>(row_, dim).lazyProduct(null_);
+    } else {
+      j_prec = j_.template middleRows<Dim>(row_, dim);
+    }
+    Small<N, Dim, MaxN, MaxDim> phi_jt;
+    phi_jt = phi_.lazyProduct(j_prec.transpose());
+    Dd metric;
+    metric = j_prec.lazyProduct(phi_jt);
+    const double scale = sizes_.template segment<Dim>(row_, dim).sum();
+
+    Dd lam, proj;
+    int rank = 0, exact = 0, entered = 0;  // directions kept; inverted exactly (undamped); at phi_enter t s_max
+    // One solver of dynamic size for every level: a fixed-size one per size takes minutes to compile.
+    const Mat<MaxN, MaxN> dynamic_metric = metric;
+    Eigen::SelfAdjointEigenSolver<Mat<MaxN, MaxN>> eig(dynamic_metric);  // reads the lower triangle
+    if (eig.info() != Eigen::Success) {  // a non-finite metric: NaN out, the controller's guard holds
+      lam.setConstant(dim, dim, std::numeric_limits<double>::quiet_NaN());
+      proj.setConstant(dim, dim, std::numeric_limits<double>::quiet_NaN());
+    } else {
+      const auto& values = eig.eigenvalues();  // ascending
+      const Dd vecs = eig.eigenvectors();
+      const double s_max = std::max(values(dim - 1), 1e-300);
+      const double cut = rank_rtol_ * std::max(s_max, scale);
+      // s / (s^2 + lam^2) with lam^2 = (t s_max)^2 - s^2 below t s_max: s / max(s^2, (t s_max)^2).
+      const double floor = std::max((level.threshold * s_max) * (level.threshold * s_max), 1e-300);
+      Small<Dim, 1, MaxDim, 1> s_inv;
+      s_inv.resize(dim);
+      for (int i = 0; i < dim; ++i) {
+        const double x = values(i);
+        s_inv(i) = x > cut ? x / std::max(x * x, floor) : 0.0;
+        rank += x > cut;
+        exact += x > cut && x * x >= floor;
+        entered += x > cut && x * x >= phi_enter_ * phi_enter_ * floor;
+      }
+      lam = (vecs * s_inv.asDiagonal()).lazyProduct(vecs.transpose());
+      // The projector spans directions inverted exactly (the last ones, ascending order): the damped ones
+      // deliver only (x / t s_max)^2 of what is asked there, so the self-motion law, whose Lyapunov property
+      // needs xddot = Phi v, leaves them out of Phi. Its Phi keeps the last tick's rank while those directions
+      // stay exact and grows only at phi_enter t s_max: an eigenvalue at the threshold does not switch Phi
+      // (and V) tick by tick (psd_pinv's keep).
+      if (sm != nullptr) exact = std::max(entered, std::min(std::max(prev_rank_, 0), exact));
+      if (sm != nullptr || proj_out != nullptr) {
+        proj.noalias() = vecs.rightCols(exact) * vecs.rightCols(exact).transpose();
+      }
+    }
+    if (sm != nullptr) {  // Phi_dot by a backward difference; across a change of Phi's rank Phi jumps: no rate
+      Dd proj_dot = Dd::Zero(dim, dim);
+      if (prev_rank_ == exact && prev_proj_.rows() == dim) proj_dot.noalias() = (proj - prev_proj_) / sm->dt;
+      prev_proj_ = proj;
+      prev_rank_ = exact;
+      self_motion_law(proj, proj_dot, sm->error, xdot_.data() + row_, sm->kp, sm->kv, sm->ke, a_ref);
+    }
+    if (proj_out != nullptr) RowMapMut(proj_out, dim, dim) = proj;
+
+    Small<Dim, 3, MaxDim, 3> rhs;
+    rhs = -j_phi_.template middleRows<Dim>(row_, dim).lazyProduct(cols_);  // minus what the higher levels do
+    rhs += biases_.template middleRows<Dim>(row_, dim);
+    for (int i = 0; i < dim; ++i) {
+      if (level.yields[i]) rhs(i, 0) = rhs(i, 1) = rhs(i, 2);
+      rhs(i, 0) += a_ref[i];
+    }
+    Small<Dim, 3, MaxDim, 3> force;
+    force = lam.lazyProduct(rhs);
+    cols_ += j_prec.transpose().lazyProduct(force);  // J*_{k|prec}^T Lambda*_{k|prec} rhs
+    if (!last) {  // N*_prec -= Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
+      Small<N, Dim, MaxN, MaxDim> jbar;
+      jbar = phi_jt.lazyProduct(lam);
+      if (!has_null_) null_.setIdentity(n_, n_);
+      null_ -= jbar.lazyProduct(j_prec);
+      has_null_ = true;
+    }
+    row_ += dim;
+    return rank;
+  }
+
+  using LevelFunction = int (LoopOf::*)(const Level&, double*, bool, const SelfMotion*, double*);
+  template <int... D>
+  static constexpr std::array<LevelFunction, sizeof...(D)> level_functions(std::integer_sequence<int, D...>) {
+    return {&LoopOf::run_level<D + 1>...};
+  }
+
+  int n_;
+  double rank_rtol_;  // eigenvalues below this fraction of the largest are zero (control_core.linalg.RANK_RTOL)
+  double phi_enter_;  // a direction enters Phi at phi_enter t s_max (control_core.linalg.PHI_ENTER)
+  int rows_ = 0, row_ = 0;  // stacked task rows, and the first row of the current level
+  bool has_null_ = false;   // false above the first level: N*_prec = I
+  Stacked<N, MaxN> j_, j_phi_;
+  Stacked<3> biases_;
+  Eigen::Matrix<double, kMaxRows, 1> sizes_, xdot_;  // per stacked row: its size (start()) and its rate J v
+  Square phi_, null_;
+  Eigen::Matrix<double, N, 3, Eigen::RowMajor, MaxN, 3> cols_;
+  // The self-motion level's projector of the last tick and its rank (-1: none), for Phi_dot.
+  Mat<MaxN, MaxN> prev_proj_;
+  int prev_rank_ = -1;
+};
+
+// What Python constructs: the argument checks, and the loop for its torque space size.
+class Hierarchy {
+ public:
+  Hierarchy(int n_act, double rank_rtol, double phi_enter) : n_(n_act) {
+    if (n_act < 1 || n_act > kMaxN) raise("ConfigError", "n_act", n_act, "1.." + std::to_string(kMaxN));
+    if (!(rank_rtol >= 0.0 && rank_rtol < 1.0)) raise("ConfigError", "rank_rtol", rank_rtol, "a number in [0, 1)");
+    if (!(phi_enter >= 1.0 && phi_enter < 1e3)) raise("ConfigError", "phi_enter", phi_enter, "a number in [1, 1000)");
+    if (n_act == kDreamerN) {
+      loop_ = std::make_unique<LoopOf<kDreamerN>>(n_act, rank_rtol, phi_enter);
+    } else {
+      loop_ = std::make_unique<LoopOf<Eigen::Dynamic>>(n_act, rank_rtol, phi_enter);
+    }
+  }
+
+  // Stacks the levels' rows: J* = J G, their rates J v and the three columns' biases J* c - Jdot v.
+  void start(const py::sequence& jacobians, const py::sequence& drifts, const In& unbar, const VecIn& v,
+             const In& phi, const In& bias_columns, const py::handle& xdot_out) {
+    const int n = n_;
+    const Index nv = unbar.rows();
+    shaped(unbar, "unbar", -1, n);
+    if (nv < n || nv > kMaxVelocities) {
+      raise("ConfigError", "unbar rows", nv, "nv in [" + std::to_string(n) + ", " + std::to_string(kMaxVelocities) + "]");
+    }
+    shaped(v, "v", nv, 1);
+    shaped(phi, "phi", n, n);
+    shaped(bias_columns, "bias_columns", n, 3);
+    const size_t levels = py::len(jacobians);
+    if (levels != py::len(drifts)) {
+      raise("ConfigError", "drifts", std::to_string(py::len(drifts)) + " arrays",
+            "one per jacobian (" + std::to_string(levels) + ")");
+    }
+    Stack stacked(kMaxRows, nv);
+    Eigen::Matrix<double, kMaxRows, 1> drift_rows;
+    Index rows = 0;
+    for (size_t k = 0; k < levels; ++k) {
+      const std::string jname = "jacobians[" + std::to_string(k) + "]";
+      control_core::Input<In> jac(py::object(jacobians[k]), jname, -1, nv);
+      const Index dim = (*jac).rows();
+      if (dim < 1 || rows + dim > kMaxRows) {
+        raise("ConfigError", jname + " rows", dim, "1 or more, at most " + std::to_string(kMaxRows) + " in all (" +
+                                                       std::to_string(rows) + " before)");
+      }
+      control_core::Input<VecIn> drift(py::object(drifts[k]), "drifts[" + std::to_string(k) + "]", dim, 1);
+      stacked.middleRows(rows, dim) = *jac;
+      drift_rows.segment(rows, dim) = *drift;
+      rows += dim;
+    }
+    if (rows < 1) raise("ConfigError", "jacobians", "none", "at least one level");
+    auto xdot = control_core::output(xdot_out, "xdot_out", rows, 1);
+    loop_->start(stacked, drift_rows, static_cast<int>(rows), unbar, v, phi, bias_columns, xdot.data());
+    rows_ = static_cast<int>(rows);
+  }
+
+  py::tuple solve(const py::sequence& levels_obj, const py::handle& a_obj, const py::handle& cols_obj,
+                  const py::handle& sm_obj, const py::handle& proj_obj) {
+    if (rows_ == 0) {
+      PyErr_SetString(PyExc_RuntimeError, "solve() before start(): no levels are stacked");
+      throw py::error_already_set();
+    }
+    const size_t count = py::len(levels_obj);
+    if (count < 1 || count > kMaxRows) raise("ConfigError", "levels", count, "1.." + std::to_string(kMaxRows) + " levels");
+    Level levels[kMaxRows];
+    int rows = 0;
+    for (size_t k = 0; k < count; ++k) {
+      const std::string name = "levels[" + std::to_string(k) + "]";
+      const py::object item = levels_obj[k];
+      if (!py::isinstance<py::tuple>(item) || py::len(item) != 3) {
+        raise("ShapeError", name, py::repr(item).cast<std::string>(), "a (dim, threshold, yields) tuple");
+      }
+      const auto level = py::reinterpret_borrow<py::tuple>(item);
+      Level& out = levels[k];
+      try {
+        out.dim = level[0].cast<int>();
+        out.threshold = level[1].cast<double>();
+      } catch (const py::cast_error&) {
+        raise("ShapeError", name, py::repr(item).cast<std::string>(), "an int dim and a float threshold");
+      }
+      if (out.dim < 1 || out.dim > n_ || rows + out.dim > rows_) {
+        raise("ConfigError", name + " dim", out.dim,
+              "1.." + std::to_string(n_) + " rows at row " + std::to_string(rows) + " of the " +
+                  std::to_string(rows_) + " stacked rows");
+      }
+      read_yields(level[2], out.dim, name, out.yields);
+      rows += out.dim;
+    }
+    if (rows != rows_) {
+      raise("ConfigError", "levels", std::to_string(rows) + " rows", "the " + std::to_string(rows_) + " stacked rows");
+    }
+    auto a_ref = control_core::output(a_obj, "a_ref", rows, 1);
+    auto cols = control_core::output(cols_obj, "cols_out", n_, 3);
+    int sm_level = -1;
+    SelfMotion sm{nullptr, 0.0, 0.0, 0.0, 0.0};
+    std::unique_ptr<control_core::Input<VecIn>> error;  // the self-motion level's error, read while solve() runs
+    if (!sm_obj.is_none()) {
+      if (!py::isinstance<py::tuple>(sm_obj) || py::len(sm_obj) != 6) {
+        raise("ShapeError", "self_motion", py::repr(sm_obj).cast<std::string>(), "(level, error, kp, kv, ke, dt)");
+      }
+      const auto t = py::reinterpret_borrow<py::tuple>(sm_obj);
+      try {
+        sm_level = t[0].cast<int>();
+        sm.kp = t[2].cast<double>();
+        sm.kv = t[3].cast<double>();
+        sm.ke = t[4].cast<double>();
+        sm.dt = t[5].cast<double>();
+      } catch (const py::cast_error&) {
+        raise("ShapeError", "self_motion", py::repr(sm_obj).cast<std::string>(), "(int, array, float, float, float, float)");
+      }
+      if (sm_level < 0 || sm_level >= static_cast<int>(count)) {
+        raise("ConfigError", "self_motion level", sm_level, "0.." + std::to_string(count - 1));
+      }
+      if (!(sm.kv > 0.0 && sm.dt > 0.0)) {
+        raise("ConfigError", "self_motion kv, dt", py::make_tuple(sm.kv, sm.dt), "both > 0");
+      }
+      error = std::make_unique<control_core::Input<VecIn>>(t[1], "self_motion error", levels[sm_level].dim, 1);
+      sm.error = (**error).data();
+    }
+    double* projs[kMaxRows] = {};
+    if (!proj_obj.is_none()) {
+      const auto seq = py::reinterpret_borrow<py::sequence>(proj_obj);
+      if (py::len(seq) != count) {
+        raise("ConfigError", "projectors", py::len(seq), "one per level (" + std::to_string(count) + ")");
+      }
+      for (size_t k = 0; k < count; ++k) {
+        projs[k] = control_core::output(py::object(seq[k]), "projectors[" + std::to_string(k) + "]", levels[k].dim,
+                                        levels[k].dim).data();
+      }
+    }
+    int ranks[kMaxRows];
+    loop_->solve(levels, static_cast<int>(count), a_ref.data(), sm_level, sm, projs, cols.data(), ranks);
+    py::tuple out(count);
+    for (size_t k = 0; k < count; ++k) out[k] = py::int_(ranks[k]);
+    return out;
+  }
+
+  void forget() { loop_->forget(); }
+
+ private:
+  // yields: False, True or a (dim,) bool array, into out (dim); else a ShapeError naming the level.
+  static void read_yields(const py::handle& obj, int dim, const std::string& level, bool* out) {
+    if (obj.ptr() == Py_True || obj.ptr() == Py_False) {
+      std::fill(out, out + dim, obj.ptr() == Py_True);
+      return;
+    }
+    if (py::isinstance<py::array_t<bool>>(obj)) {
+      const auto a = py::reinterpret_borrow<py::array_t<bool>>(obj);
+      if (a.ndim() == 1 && a.shape(0) == dim && (a.flags() & py::array::c_style)) {
+        std::copy_n(a.data(), dim, out);
+        return;
+      }
+    }
+    raise("ShapeError", level + " yields", py::repr(obj).cast<std::string>(),
+          "False, True or a (" + std::to_string(dim) + ",) bool array");
+  }
+
+  int n_;
+  int rows_ = 0;  // start()'s stacked rows (0: none yet)
+  std::unique_ptr<Loop> loop_;
+};
+
+// posture.self_motion_acceleration: the same law for a given Phi and Phi_dot.
+void self_motion(const In& phi, const In& phi_dot, const VecIn& error, const VecIn& xdot, double kp, double kv, double ke,
+                 const py::handle& out_obj) {
+  const Index dim = phi.rows();
+  if (dim < 1 || dim > kMaxN || phi.cols() != dim) {
+    raise("ShapeError", "phi", control_core::shape_text(dim, phi.cols()),
+          "a square matrix of at most " + std::to_string(kMaxN) + " rows");
+  }
+  shaped(phi_dot, "phi_dot", dim, dim);
+  shaped(error, "error", dim, 1);
+  shaped(xdot, "xdot", dim, 1);
+  auto out = control_core::output(out_obj, "out", dim, 1);
+  if (!(kv > 0.0)) raise("ConfigError", "kv", kv, "> 0");
+  self_motion_law(phi, phi_dot, error.data(), xdot.data(), kp, kv, ke, out.data());
 }
-
-// One level of Dim rows at self->row, and its rank: the damped pseudo-inverse of its metric
-// (control_core.linalg.psd_pinv's rule; NaN throughout for a non-finite metric), the self-motion law
-// on its projector if sm is set (written into a_ref), the projector into proj_out unless null, its
-// torque on the three columns, and the null space for the levels below it unless last.
-template <int Dim>
-int run_level(HierarchyObject* self, double threshold, double* a_ref, const bool* yields, bool last,
-              const SelfMotion* sm, double* proj_out) {
-  using Dd = Eigen::Matrix<double, Dim, Dim>;
-  Eigen::Matrix<double, Dim, kN> j_prec;
-  if (self->has_null) {
-    j_prec = self->j.template middleRows<Dim>(self->row).lazyProduct(self->null);
-  } else {
-    j_prec = self->j.template middleRows<Dim>(self->row);
-  }
-  Eigen::Matrix<double, kN, Dim> phi_jt;
-  phi_jt = self->phi.lazyProduct(j_prec.transpose());
-  Dd metric;
-  metric = j_prec.lazyProduct(phi_jt);
-  const double scale = self->sizes.template segment<Dim>(self->row).sum();
-
-  Dd lam, proj;
-  int rank = 0, exact = 0, entered = 0;  // directions kept; inverted exactly (undamped); at phi_enter t s_max
-  // One solver of dynamic size for every level: a fixed-size one per size took minutes to compile.
-  const Mat<kN, kN> dynamic_metric = metric;
-  Eigen::SelfAdjointEigenSolver<Mat<kN, kN>> eig(dynamic_metric);  // reads the lower triangle
-  if (eig.info() != Eigen::Success) {  // a non-finite metric: NaN out, the controller's guard holds
-    lam.setConstant(std::numeric_limits<double>::quiet_NaN());
-    proj.setConstant(std::numeric_limits<double>::quiet_NaN());
-  } else {
-    const auto& values = eig.eigenvalues();  // ascending
-    const Dd vecs = eig.eigenvectors();
-    const double s_max = std::max(values(Dim - 1), 1e-300);
-    const double cut = self->rank_rtol * std::max(s_max, scale);
-    // s / (s^2 + lam^2) with lam^2 = (t s_max)^2 - s^2 below t s_max: s / max(s^2, (t s_max)^2).
-    const double floor = std::max((threshold * s_max) * (threshold * s_max), 1e-300);
-    Eigen::Matrix<double, Dim, 1> s_inv;
-    for (int i = 0; i < Dim; ++i) {
-      const double x = values(i);
-      s_inv(i) = x > cut ? x / std::max(x * x, floor) : 0.0;
-      rank += x > cut;
-      exact += x > cut && x * x >= floor;
-      entered += x > cut && x * x >= self->phi_enter * self->phi_enter * floor;
-    }
-    lam = (vecs * s_inv.asDiagonal()).lazyProduct(vecs.transpose());
-    // The projector spans directions inverted exactly (the last ones, ascending order): the damped ones
-    // deliver only (x / t s_max)^2 of what is asked there, so the self-motion law, whose Lyapunov property
-    // needs xddot = Phi v, leaves them out of Phi. Its Phi keeps the last tick's rank while those directions
-    // stay exact and grows only at phi_enter t s_max: an eigenvalue at the threshold does not switch Phi
-    // (and V) tick by tick (psd_pinv's keep).
-    if (sm != nullptr) exact = std::max(entered, std::min(std::max(self->prev_rank, 0), exact));
-    if (sm != nullptr || proj_out != nullptr) {
-      proj.noalias() = vecs.rightCols(exact) * vecs.rightCols(exact).transpose();
-    }
-  }
-  if (sm != nullptr) {  // Phi_dot by a backward difference; across a change of Phi's rank Phi jumps: no rate
-    Dd proj_dot = Dd::Zero();
-    if (self->prev_rank == exact && self->prev_proj.rows() == Dim) proj_dot.noalias() = (proj - self->prev_proj) / sm->dt;
-    self->prev_proj = proj;
-    self->prev_rank = exact;
-    self_motion_law(proj, proj_dot, sm->error, self->xdot.data() + self->row, sm->kp, sm->kv, sm->ke, a_ref);
-  }
-  if (proj_out != nullptr) RowMapMut(proj_out, Dim, Dim) = proj;
-
-  Eigen::Matrix<double, Dim, 3> rhs;
-  rhs = -self->j_phi.template middleRows<Dim>(self->row).lazyProduct(self->cols);  // minus what the higher levels do
-  rhs += self->biases.template middleRows<Dim>(self->row);
-  for (int i = 0; i < Dim; ++i) {
-    if (yields[i]) rhs(i, 0) = rhs(i, 1) = rhs(i, 2);
-    rhs(i, 0) += a_ref[i];
-  }
-  Eigen::Matrix<double, Dim, 3> force;
-  force = lam.lazyProduct(rhs);
-  self->cols += j_prec.transpose().lazyProduct(force);  // J*_{k|prec}^T Lambda*_{k|prec} rhs
-  if (!last) {  // N*_prec -= Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
-    Eigen::Matrix<double, kN, Dim> jbar;
-    jbar = phi_jt.lazyProduct(lam);
-    if (!self->has_null) self->null.setIdentity();
-    self->null -= jbar.lazyProduct(j_prec);
-    self->has_null = true;
-  }
-  self->row += Dim;
-  return rank;
-}
-
-using LevelFunction = int (*)(HierarchyObject*, double, double*, const bool*, bool, const SelfMotion*, double*);
-
-template <int... D>
-constexpr std::array<LevelFunction, sizeof...(D)> level_functions(std::integer_sequence<int, D...>) {
-  return {&run_level<D + 1>...};
-}
-
-// run_level<dim> for dim = 1..kN.
-constexpr auto kLevelFunctions = level_functions(std::make_integer_sequence<int, kN>());
-
-PyObject* hierarchy_solve(HierarchyObject* self, PyObject* args) {
-  PyObject *levels_obj, *a_obj, *cols_obj, *sm_obj, *proj_obj;
-  if (!PyArg_ParseTuple(args, "OOOOO", &levels_obj, &a_obj, &cols_obj, &sm_obj, &proj_obj)) return nullptr;
-  if (self->rows == 0) {
-    PyErr_SetString(PyExc_RuntimeError, "solve() before start(): no levels are stacked");
-    return nullptr;
-  }
-  PyObject* seq = PySequence_Fast(levels_obj, "levels: a sequence of (dim, threshold, yields) is required");
-  if (seq == nullptr) return nullptr;
-  const Py_ssize_t count = PySequence_Fast_GET_SIZE(seq);
-  Level levels[kMaxRows];
-  int rows = 0;
-  bool ok = count >= 1 && count <= kMaxRows;
-  if (!ok) PyErr_Format(PyExc_ValueError, "levels: %zd, must be in [1, %d]", count, kMaxRows);
-  for (Py_ssize_t k = 0; ok && k < count; ++k) {
-    PyObject* yields;
-    Level& level = levels[k];
-    ok = PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, k), "idO", &level.dim, &level.threshold, &yields) != 0;
-    if (ok && (level.dim < 1 || level.dim > kN || rows + level.dim > self->rows)) {
-      PyErr_Format(PyExc_ValueError, "levels[%zd]: %d rows at row %d: the stacked rows are %d (at most %d per level)",
-                   k, level.dim, rows, self->rows, kN);
-      ok = false;
-    }
-    ok = ok && parse_yields(yields, level.dim, k, level.yields);
-    if (ok) rows += level.dim;
-  }
-  Py_DECREF(seq);
-  if (!ok) return nullptr;
-  if (rows != self->rows) {
-    PyErr_Format(PyExc_ValueError, "levels: %d rows, the stacked rows are %d", rows, self->rows);
-    return nullptr;
-  }
-  Buffer a, cols_out, error;
-  if (!a.get(a_obj, "a_ref", rows, 1, true) || !cols_out.get(cols_obj, "cols_out", kN, 3, true)) return nullptr;
-  int sm_level = -1;
-  SelfMotion sm{nullptr, 0.0, 0.0, 0.0, 0.0};
-  if (sm_obj != Py_None) {
-    PyObject* e_obj;
-    if (!PyArg_ParseTuple(sm_obj, "iOdddd", &sm_level, &e_obj, &sm.kp, &sm.kv, &sm.ke, &sm.dt)) return nullptr;
-    if (sm_level < 0 || sm_level >= count) {
-      PyErr_Format(PyExc_ValueError, "self_motion level %d: must be in [0, %zd)", sm_level, count);
-      return nullptr;
-    }
-    if (!(sm.kv > 0.0 && sm.dt > 0.0)) {
-      PyErr_Format(PyExc_ValueError, "self_motion kv %s, dt %s: both must be > 0", control_core::number(sm.kv).c_str(),
-                   control_core::number(sm.dt).c_str());
-      return nullptr;
-    }
-    if (!error.get(e_obj, "self_motion error", levels[sm_level].dim, 1, false)) return nullptr;
-    sm.error = error.data();
-  }
-  Buffer projs[kMaxRows];
-  if (proj_obj != Py_None) {
-    PyObject* pseq = PySequence_Fast(proj_obj, "projectors: a sequence of (dim, dim) arrays is required");
-    if (pseq == nullptr) return nullptr;
-    ok = PySequence_Fast_GET_SIZE(pseq) == count;
-    if (!ok) PyErr_Format(PyExc_ValueError, "projectors: %zd, one per level (%zd)", PySequence_Fast_GET_SIZE(pseq), count);
-    for (Py_ssize_t k = 0; ok && k < count; ++k) {
-      const std::string name = "projectors[" + std::to_string(k) + "]";
-      ok = projs[k].get(PySequence_Fast_GET_ITEM(pseq, k), name.c_str(), levels[k].dim, levels[k].dim, true);
-    }
-    Py_DECREF(pseq);
-    if (!ok) return nullptr;
-  }
-
-  PyObject* ranks = PyTuple_New(count);
-  if (ranks == nullptr) return nullptr;
-  self->cols.setZero();
-  self->row = 0;
-  self->has_null = false;
-  for (int k = 0; k < count; ++k) {
-    const Level& level = levels[k];
-    const int rank = kLevelFunctions[level.dim - 1](self, level.threshold, a.data() + self->row, level.yields,
-                                                    k == count - 1,  // the last level's null space: unused
-                                                    k == sm_level ? &sm : nullptr, projs[k].data());
-    PyTuple_SET_ITEM(ranks, k, PyLong_FromLong(rank));
-  }
-  RowMapMut(cols_out.data(), kN, 3) = self->cols;
-  return ranks;
-}
-
-PyMethodDef hierarchy_methods[] = {
-    {"start", reinterpret_cast<PyCFunction>(hierarchy_start), METH_VARARGS,
-     "start(jacobians, drifts, unbar (nv, n), v (nv,), phi (n, n), bias_columns (n, 3), xdot_out (rows,)): "
-     "a new tick's stacked levels"},
-    {"solve", reinterpret_cast<PyCFunction>(hierarchy_solve), METH_VARARGS,
-     "solve(levels, a_ref (rows,), cols_out (n, 3), self_motion, projectors) -> ranks: the level loop "
-     "(levels: (dim, threshold, yields) each; self_motion: None or (level, error, kp, kv, ke, dt))"},
-    {"forget", reinterpret_cast<PyCFunction>(hierarchy_forget), METH_NOARGS,
-     "forget(): no last projector (the next self-motion level starts with Phi_dot = 0)"},
-    {nullptr, nullptr, 0, nullptr}};
-
-PyTypeObject HierarchyType = {PyVarObject_HEAD_INIT(nullptr, 0)};
-
-PyMethodDef module_methods[] = {
-    {"self_motion", self_motion, METH_VARARGS,
-     "self_motion(phi, phi_dot, error, xdot, kp, kv, ke, out): the posture's self-motion law (control_core.posture)"},
-    {nullptr, nullptr, 0, nullptr}};
-
-PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_hierarchy", "The controller's level loop, compiled.", -1,
-                          module_methods};
 
 }  // namespace
 
-PyMODINIT_FUNC PyInit__hierarchy() {
-  control_core::define_type(&HierarchyType, "control_core._hierarchy.Hierarchy",
-                            "Hierarchy(n_act, rank_rtol): the prioritized level loop (control_core.controller)",
-                            hierarchy_init, hierarchy_methods);
-  return control_core::module_with_type(&module_def, &HierarchyType, "Hierarchy");
+PYBIND11_MODULE(_hierarchy, m) {
+  m.doc() = "The controller's level loop, compiled.";
+  py::class_<Hierarchy>(m, "Hierarchy",
+                        "Hierarchy(n_act, rank_rtol, phi_enter): the prioritized level loop (control_core.controller)")
+      .def(py::init<int, double, double>(), py::arg("n_act"), py::arg("rank_rtol"), py::arg("phi_enter"))
+      .def("start", &Hierarchy::start, py::arg("jacobians"), py::arg("drifts"), py::arg("unbar"), py::arg("v"),
+           py::arg("phi"), py::arg("bias_columns"), py::arg("xdot_out"),
+           "start(jacobians, drifts, unbar (nv, n), v (nv,), phi (n, n), bias_columns (n, 3), xdot_out (rows,)): "
+           "a new tick's stacked levels")
+      .def("solve", &Hierarchy::solve, py::arg("levels"), py::arg("a_ref"), py::arg("cols_out"),
+           py::arg("self_motion"), py::arg("projectors"),
+           "solve(levels, a_ref (rows,), cols_out (n, 3), self_motion, projectors) -> ranks: the level loop "
+           "(levels: (dim, threshold, yields) each; self_motion: None or (level, error, kp, kv, ke, dt))")
+      .def("forget", &Hierarchy::forget, "forget(): no last projector (the next self-motion level starts with Phi_dot = 0)");
+  m.def("self_motion", &self_motion, py::arg("phi"), py::arg("phi_dot"), py::arg("error"), py::arg("xdot"),
+        py::arg("kp"), py::arg("kv"), py::arg("ke"), py::arg("out"),
+        "self_motion(phi, phi_dot, error, xdot, kp, kv, ke, out): the posture's self-motion law (control_core.posture)");
 }

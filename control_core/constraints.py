@@ -46,7 +46,7 @@ import pinocchio as pin
 
 from control_core import _constraints
 from control_core.dynamics import RobotDynamics
-from control_core.kernel_views import kernel_views
+from control_core.kernels import kernels
 from control_core.linalg import cross_rows, psd_pinv, spd_inverse
 
 
@@ -98,10 +98,10 @@ class ConstrainedDynamics:
         # UNbar_c's wheel columns with the wheels free (the other base rows are zero: the contacts).
         self.wheels_to_planar_twist = self._states[False].unbar[[0, 1, 5], :3].copy()
         self.wheels_to_planar_twist.setflags(write=False)
-        # The reduction runs compiled (control_core/_constraints.cpp); its outputs are read-only views,
-        # valid until the next update: whoever keeps one across ticks copies it.
-        self._reduction = _constraints.Reduction(nv, self.n_act)
-        views = kernel_views(self._reduction)
+        # The reduction runs compiled (control_core/_constraints.cpp, or its numpy reference: control_core.kernels);
+        # its outputs are read-only views, valid until the next update: whoever keeps one across ticks copies it.
+        self._reduction = kernels().Reduction(nv, self.n_act)
+        views = self._reduction.views
         # A G (nv, 12); M_r (12, 12), SPD on the free block; phi* (12, 12); G^T (b + g) (12,);
         # w = phi* G^T (b + g) (12,): qddot_act = phi* tau - w; phi* G^T f (12,) of the external force.
         self._mass_unbar, self.reduced_mass, self.phi = views["mass_unbar"], views["reduced_mass"], views["phi"]
@@ -142,8 +142,8 @@ class ConstrainedDynamics:
 
     @property
     def reduction(self) -> _constraints.Reduction:
-        """The compiled reduction holding this tick's terms, for compiled code that reads them
-        (control_core.hand_force); Python reads them through this object's attributes."""
+        """The reduction kernel holding this tick's terms, for the kernels that read them
+        (control_core.hand_force's); Python reads them through this object's attributes."""
         return self._reduction
 
     def velocity_from_actuated(self, qdot_act: np.ndarray) -> np.ndarray:

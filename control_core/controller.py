@@ -16,7 +16,8 @@ hand), and any level can near a singularity.
 The posture level may use the self-motion law (control_core.posture).
 The level loop's arithmetic is compiled (control_core/_hierarchy.cpp, on Eigen, with
 control_core.linalg.psd_pinv's inverse): through numpy its products of small
-matrices were more than half of the tick. The tasks' references stay here: each needs its
+matrices are more than half of the tick (control_core.reference.Hierarchy is that numpy loop,
+control_core.kernels selects it). The tasks' references stay here: each needs its
 level's coordinate and rate alone, so all run between the kernel's two calls of a tick
 (start: the stacked rows and their rates; solve: every level). The posture's self-motion
 law needs its level's projector and runs in the kernel (control_core.posture calls the
@@ -38,9 +39,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from control_core._hierarchy import Hierarchy
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
+from control_core.kernels import kernels
 from control_core.linalg import PHI_ENTER, RANK_RTOL, all_finite
 from control_core.posture import PostureGains, PostureMode
 from control_core.tasks import PostureTask, Task, TaskState
@@ -107,7 +108,7 @@ class WholeBodyController:
         self.least_wheel_load = math.inf
         self.support_scale = 1.0  # the support guard's weight of the last tick
         self._last_tau = np.zeros(len(self.limits))
-        self._hierarchy = Hierarchy(constraints.n_act, RANK_RTOL, PHI_ENTER)
+        self._hierarchy = kernels().Hierarchy(constraints.n_act, RANK_RTOL, PHI_ENTER)
 
     def reset(self) -> None:
         """Forget the time history (Phi_dot), the held torque and the support guard's last weight and

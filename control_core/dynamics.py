@@ -7,10 +7,11 @@ quantities are LOCAL_WORLD_ALIGNED (origin at the point, axes of the world).
 "Drift" means the classical acceleration at zero joint acceleration: J_dot v.
 
 The passes run in compiled code (control_core/_dynamics.cpp, Pinocchio's C++
-API on a copy of the model built here) that writes every term into one block
-of doubles; the accessors below are read-only numpy views of it, valid until
-the next update. Only the base (the free flyer's origin), the hand, the
-support centre and the IMU are tracked frames.
+API on a copy of the model built here; control_core.kernels can select its numpy
+reference instead) that writes every term into one block of doubles; the
+accessors below are read-only numpy views of it, valid until the next update.
+Only the base (the free flyer's origin), the hand, the support centre and the
+IMU are tracked frames.
 """
 
 import math
@@ -20,7 +21,7 @@ import pinocchio as pin
 
 from control_core import _dynamics
 from control_core.errors import ControlError
-from control_core.kernel_views import kernel_views
+from control_core.kernels import kernels
 from models.controller_model import ControllerModel
 
 _KINDS = {
@@ -70,10 +71,10 @@ class RobotDynamics:
         self._tracked = (model.getFrameId("root"), cm.hand_frame, cm.support_frame, cm.imu_frame)
         placements = [(model.frames[f].parentJoint, model.frames[f].placement) for f in self._tracked]
         frames = [[joint, *placement.rotation.ravel(), *placement.translation] for joint, placement in placements]
-        self._ws = _dynamics.Workspace(
+        self._ws = kernels().Workspace(
             _joint_rows(model), np.array(frames, dtype=float), np.array(model.gravity.linear), np.array(model.armature)
         )
-        views = kernel_views(self._ws)
+        views = self._ws.views
         # A (nv, nv) kg / kg m^2 and b + g (nv,) N / N m.
         self.mass, self.bias = views["mass"], views["bias"]
         self._com, self._com_velocity, self._com_drift = views["com"], views["com_velocity"], views["com_drift"]

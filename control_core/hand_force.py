@@ -26,9 +26,9 @@ import math
 
 import numpy as np
 
-from control_core._constraints import HandResidual
 from control_core.constraints import ConstrainedDynamics
 from control_core.errors import ConfigError
+from control_core.kernels import kernels
 from control_core.low_pass import low_pass_weight
 
 
@@ -43,7 +43,7 @@ class HandForceObserver:
         if not (math.isfinite(max_force) and max_force > 0.0):
             raise ConfigError("hand force max_force", max_force, "a force > 0 N")
         self.cons = constraints
-        self._kernel = HandResidual(
+        self._kernel = kernels().HandResidual(
             constraints.n_act, dt, low_pass_weight(cutoff_hz, dt, "hand force cutoff_hz"), max_force
         )
         self.force = np.zeros(3)

@@ -33,8 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_core._hierarchy import self_motion
 from control_core.errors import ConfigError
+from control_core.kernels import kernels
 
 
 class PostureMode(enum.Enum):
@@ -67,5 +67,5 @@ def self_motion_acceleration(
     Compiled (control_core/_hierarchy.cpp), where the controller's posture level runs the same law
     on the projector it has just computed."""
     out = np.empty(len(error))
-    self_motion(phi, phi_dot, error, xdot, gains.kp, gains.kv, gains.ke, out)
+    kernels().self_motion(phi, phi_dot, error, xdot, gains.kp, gains.kv, gains.ke, out)
     return out

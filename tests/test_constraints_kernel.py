@@ -1,8 +1,10 @@
-"""The compiled reduction (control_core/_constraints.cpp): what the controller's tests do not reach.
+"""The compiled reduction (control_core/_constraints.cpp) and its numpy reference (control_core.reference):
+what the controller's tests do not reach.
 
 test_controller_exact checks the reduced dynamics against the paper's projections through
-ConstrainedDynamics; these pin the kernel's guard (a reduced mass that is not positive
-definite gives NaN, never a wrong inverse), its read-only outputs and bad arguments refused by name.
+ConstrainedDynamics; these pin both implementations' guard (a reduced mass that is not positive
+definite gives NaN, never a wrong inverse), their read-only outputs, the same results from both,
+and bad arguments refused by name.
 """
 
 from __future__ import annotations
@@ -10,13 +12,44 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_core._constraints import HandResidual, Reduction
-from control_core.kernel_views import kernel_views as views
+from control_core import _constraints, reference
+from control_core.errors import ConfigError, ShapeError
 
 NV, N = 5, 3
+KINDS = pytest.mark.parametrize(
+    ("Reduction", "HandResidual"),
+    [(_constraints.Reduction, _constraints.HandResidual), (reference.Reduction, reference.HandResidual)],
+    ids=["compiled", "numpy"],
+)
 
 
-def test_the_inverse_is_the_free_blocks_and_braked_rows_are_zero():
+def views(kernel):
+    return kernel.views
+
+
+def test_both_give_the_same_terms_and_wheel_loads():
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(NV, NV))
+    mass, unbar, bias, force = (
+        a @ a.T + NV * np.eye(NV),
+        rng.normal(size=(NV, N)),
+        rng.normal(size=NV),
+        rng.normal(size=NV),
+    )
+    rows, act, tau = rng.normal(size=(3, NV)), rng.normal(size=(3, N)), rng.normal(size=(N, 2))
+    results = []
+    for kind in (_constraints.Reduction, reference.Reduction):
+        r, out = kind(NV, N), np.empty((3, 2))
+        r.update(mass, bias, unbar, np.array([1.0, 0.0, 1.0]))
+        r.set_external(force)
+        r.normal_forces(rows, act, tau, out)
+        results.append({**{k: v.copy() for k, v in r.views.items()}, "loads": out})
+    for name, value in results[0].items():
+        np.testing.assert_allclose(value, results[1][name], rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+@KINDS
+def test_the_inverse_is_the_free_blocks_and_braked_rows_are_zero(Reduction, HandResidual):
     rng = np.random.default_rng(0)
     a = rng.normal(size=(NV, NV))
     mass, unbar, bias = a @ a.T + NV * np.eye(NV), rng.normal(size=(NV, N)), rng.normal(size=NV)
@@ -32,7 +65,8 @@ def test_the_inverse_is_the_free_blocks_and_braked_rows_are_zero():
         out["phi"][1, 1] = 0.0
 
 
-def test_a_mass_that_is_not_positive_definite_gives_nan():
+@KINDS
+def test_a_mass_that_is_not_positive_definite_gives_nan(Reduction, HandResidual):
     r = Reduction(NV, N)
     r.update(-np.eye(NV), np.zeros(NV), np.ones((NV, N)), np.ones(N))
     assert np.isnan(views(r)["phi"]).all()
@@ -42,7 +76,8 @@ def test_a_mass_that_is_not_positive_definite_gives_nan():
     assert np.isnan(views(r)["phi"]).all()
 
 
-def test_the_residual_read_as_a_point_force():
+@KINDS
+def test_the_residual_read_as_a_point_force(Reduction, HandResidual):
     """F = (J* phi J*^T)^-1 J* phi r, r = M_r (qdot - qdot_before) / dt + G^T b - tau, with the last update's
     M_r, G^T b and J* = J G and this one's phi; low-passed, clipped; kept when singular; forgotten on reset."""
     rng = np.random.default_rng(1)
@@ -80,34 +115,38 @@ def test_the_residual_read_as_a_point_force():
     assert not out.any(), "reset forgets the estimate and the last period"
 
 
-def test_the_hand_residual_refuses_bad_arguments_by_name():
-    with pytest.raises(ValueError, match=r"dt 0, weight 0\.5, max_force 100: dt is out of range"):
+@KINDS
+def test_the_hand_residual_refuses_bad_arguments_by_name(Reduction, HandResidual):
+    with pytest.raises(ConfigError, match=r"dt = 0.0: expected a finite period > 0 s"):
         HandResidual(N, 0.0, 0.5, 100.0)
-    with pytest.raises(ValueError, match="weight is out of range"):
+    with pytest.raises(ConfigError, match=r"weight = 1.5: expected a number in \(0, 1\]"):
         HandResidual(N, 1e-3, 1.5, 100.0)
-    with pytest.raises(ValueError, match="max_force is out of range"):
+    with pytest.raises(ConfigError, match="max_force = nan"):
         HandResidual(N, 1e-3, 0.5, float("nan"))
     h, out = HandResidual(N, 1e-3, 0.5, 100.0), np.zeros(3)
-    with pytest.raises(ValueError, match="reduction: 2 actuated coordinates, this observer has 3"):
+    with pytest.raises(ConfigError, match=r"reduction n = 2: expected this observer's n \(3\)"):
         h.update(Reduction(NV, 2), np.zeros((3, NV)), np.zeros(N), np.zeros(N), out)
     with pytest.raises(TypeError, match="Reduction"):
         h.update(object(), np.zeros((3, NV)), np.zeros(N), np.zeros(N), out)
     r = Reduction(NV, N)
-    with pytest.raises(TypeError, match="qdot"):
+    with pytest.raises(ShapeError, match="qdot"):
         h.update(r, np.zeros((3, NV)), np.zeros(N + 1), np.zeros(N), out)
-    with pytest.raises(TypeError, match="jacobian"):
+    with pytest.raises(ShapeError, match="jacobian"):
         h.update(r, np.zeros((3, NV + 1)), np.zeros(N), np.zeros(N), out)
 
 
-def test_bad_arguments_are_refused_by_name():
-    with pytest.raises(ValueError, match="nv 3, n 4"):
+@KINDS
+def test_bad_arguments_are_refused_by_name(Reduction, HandResidual):
+    with pytest.raises(ConfigError, match=r"nv = 3: expected at least n \(4\)"):
         Reduction(3, 4)
+    with pytest.raises(ConfigError, match=r"n = 17: expected 1\.\.16"):
+        Reduction(20, 17)
     r = Reduction(NV, N)
-    with pytest.raises(TypeError, match=r"unbar: a float64 array of shape \(5, 3\)"):
+    with pytest.raises(ShapeError, match=r"unbar: a float64 array of shape \(5, 3\) required, got \(5, 4\)"):
         r.update(np.eye(NV), np.zeros(NV), np.zeros((NV, N + 1)), np.ones(N))
-    with pytest.raises(TypeError, match="force"):
+    with pytest.raises(ShapeError, match="force"):
         r.set_external(np.zeros(NV + 1))
-    with pytest.raises(TypeError, match="normal_act"):
+    with pytest.raises(ShapeError, match="normal_act"):
         r.normal_forces(np.zeros((3, NV)), np.zeros((2, N)), np.zeros(N), np.zeros(3))
-    with pytest.raises(TypeError, match=r"out: a float64 array of shape \(3, 2\)"):
+    with pytest.raises(ShapeError, match=r"out: a writable C-contiguous float64 array of shape \(3, 2\)"):
         r.normal_forces(np.zeros((3, NV)), np.zeros((3, N)), np.zeros((N, 2)), np.zeros(3))
