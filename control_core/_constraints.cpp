@@ -37,13 +37,15 @@ namespace {
 
 namespace py = pybind11;
 using control_core::In;
+using control_core::Matrix;
+using control_core::Vector;
 using control_core::Index;
 using control_core::raise;
 using control_core::RowMap;
 using control_core::RowMapMut;
 using control_core::shaped;
 using control_core::VecIn;
-using Matrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using control_core::RowMatrix;
 constexpr int kMaxN = 16;  // the actuated coordinates: fixed-capacity temporaries, no allocation a tick
 using Small = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxN, kMaxN>;
 
@@ -60,16 +62,14 @@ class Reduction {
     external_acceleration = block.add("external_acceleration", n, 1);  // phi* G^T f
     bias_columns = block.add("bias_columns", n, 3);  // w - phi* G^T f twice, then w
     bias = external = Eigen::VectorXd::Zero(nv);
-    unbar = Matrix::Zero(nv, n);
+    unbar = RowMatrix::Zero(nv, n);
   }
 
-  void update(const In& mass_in, const VecIn& bias_in, const In& unbar_in, const VecIn& free) {
-    shaped(mass_in, "mass", nv, nv);
-    shaped(bias_in, "bias", nv, 1);
-    shaped(unbar_in, "unbar", nv, n);
-    shaped(free, "free", n, 1);
-    unbar = unbar_in;
-    bias = bias_in;
+  void update(const Matrix& mass_arg, const Vector& bias_arg, const Matrix& unbar_arg, const Vector& free_arg) {
+    const In& mass_in = shaped(*mass_arg, "mass", nv, nv);
+    bias = shaped(*bias_arg, "bias", nv, 1);
+    unbar = shaped(*unbar_arg, "unbar", nv, n);
+    const VecIn& free = shaped(*free_arg, "free", n, 1);
     auto mass_unbar_out = view(mass_unbar, nv, n);
     auto reduced = view(reduced_mass, n, n);
     auto phi_out = view(phi, n, n);
@@ -104,9 +104,8 @@ class Reduction {
     has_external = false;
   }
 
-  void set_external(const VecIn& force) {
-    shaped(force, "force", nv, 1);
-    external = force;
+  void set_external(const Vector& force) {
+    external = shaped(*force, "force", nv, 1);
     has_external = true;
     auto external_acceleration_out = view(external_acceleration, n, 1);
     external_acceleration_out.noalias() = view(phi, n, n) * (unbar.transpose() * external);
@@ -116,10 +115,11 @@ class Reduction {
 
   // f = base - k tau with base = R (b + g) - R A G (w - phi* G^T f) - R f and k = R_act - R A G phi*,
   // R the normal rows of (J_c J_c^T)^-1 J_c: control_core.constraints.ConstrainedDynamics.normal_forces.
-  void normal_forces(const In& normal_rows, const In& normal_act, const In& torques, const py::handle& out_obj) {
-    const In& r = shaped(normal_rows, "normal_rows", 3, nv);
-    shaped(normal_act, "normal_act", 3, n);
-    shaped(torques, "torques", n, -1);
+  void normal_forces(const Matrix& normal_rows, const Matrix& normal_act_arg, const Matrix& torques_arg,
+                     const py::handle& out_obj) {
+    const In& r = shaped(*normal_rows, "normal_rows", 3, nv);
+    const In& normal_act = shaped(*normal_act_arg, "normal_act", 3, n);
+    const In& torques = shaped(*torques_arg, "torques", n, -1);
     auto forces = control_core::output(out_obj, "out", 3, torques.cols());
     Eigen::Matrix<double, 3, Eigen::Dynamic, Eigen::RowMajor, 3, kMaxN> lag(3, n);
     lag.noalias() = r * view(mass_unbar, nv, n);
@@ -141,7 +141,7 @@ class Reduction {
   Index mass_unbar, reduced_mass, phi, reduced_bias, bias_acceleration, external_acceleration, bias_columns;
   Eigen::VectorXd bias, external;  // b + g and the external force of this tick (nv,)
   bool has_external = false;
-  Matrix unbar;  // G (nv, n) of this tick
+  RowMatrix unbar;  // G (nv, n) of this tick
 };
 
 // The operator's force at the hand (control_core.hand_force). Each update reads the residual of the
@@ -168,11 +168,12 @@ class HandResidual {
     jstar = PointRows::Zero(3, n);
   }
 
-  void update(const Reduction& w, const In& jacobian, const VecIn& qdot, const VecIn& tau, const py::handle& out_obj) {
+  void update(const Reduction& w, const Matrix& jacobian_arg, const Vector& qdot_arg, const Vector& tau_arg,
+              const py::handle& out_obj) {
     if (w.n != n) raise("ConfigError", "reduction n", w.n, "this observer's n (" + std::to_string(n) + ")");
-    shaped(jacobian, "jacobian", 3, w.nv);
-    shaped(qdot, "qdot", n, 1);
-    shaped(tau, "tau", n, 1);
+    const In& jacobian = shaped(*jacobian_arg, "jacobian", 3, w.nv);
+    const VecIn& qdot = shaped(*qdot_arg, "qdot", n, 1);
+    const VecIn& tau = shaped(*tau_arg, "tau", n, 1);
     auto out = control_core::output(out_obj, "out", 3, 1);
     if (has_previous) {
       SmallVector residual(n);

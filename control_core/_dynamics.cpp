@@ -46,6 +46,8 @@ namespace {
 
 namespace py = pybind11;
 using control_core::In;
+using control_core::Matrix;
+using control_core::Vector;
 using control_core::Index;
 using control_core::raise;
 using control_core::RowMap;
@@ -109,12 +111,15 @@ void build_model(Impl& w, const In& joints, const In& frames, const VecIn& gravi
         raise("ConfigError", where + " kind", row[0], "0..4 (free flyer, RX, RY, RZ, revolute)");
     }
     Eigen::Matrix3d inertia = RowMap(row + 21, 3, 3);
-    m.appendBodyToJoint(id, pin::Inertia(row[17], Eigen::Vector3d(row[18], row[19], row[20]), pin::Symmetric3(inertia)));
+    m.appendBodyToJoint(id,
+                        pin::Inertia(row[17], Eigen::Vector3d(row[18], row[19], row[20]), pin::Symmetric3(inertia)));
   }
   shaped(armature, "armature", m.nv, 1);
   m.armature = armature;
   m.gravity = pin::Motion(Eigen::Vector3d(gravity[0], gravity[1], gravity[2]), Eigen::Vector3d::Zero());
-  if (frames.rows() < 3) raise("ConfigError", "frames", frames.rows(), "3 rows or more: the base, hand and support centre");
+  if (frames.rows() < 3) {
+    raise("ConfigError", "frames", frames.rows(), "3 rows or more: the base, hand and support centre");
+  }
   for (Index k = 0; k < frames.rows(); ++k) {
     const double* row = frames.data() + k * frames.outerStride();
     if (!(row[0] >= 0 && row[0] <= static_cast<double>(m.njoints - 1) && row[0] == std::floor(row[0]))) {
@@ -331,12 +336,12 @@ constexpr int kTaskDims[] = {2, 3, 3, 3, 1};
 
 class Workspace {
  public:
-  Workspace(const In& joints, const In& frames, const VecIn& gravity, const VecIn& armature) {
-    shaped(joints, "joints", -1, kJointColumns);
-    shaped(frames, "frames", -1, kFrameColumns);
-    shaped(gravity, "gravity", 3, 1);
+  Workspace(const Matrix& joints, const Matrix& frames, const Vector& gravity, const Vector& armature) {
+    shaped(*joints, "joints", -1, kJointColumns);
+    shaped(*frames, "frames", -1, kFrameColumns);
+    shaped(*gravity, "gravity", 3, 1);
     try {
-      build_model(w, joints, frames, gravity, armature);
+      build_model(w, *joints, *frames, *gravity, *armature);
       w.data = std::make_unique<pin::Data>(w.model);
     } catch (const std::exception& e) {
       if (dynamic_cast<const py::error_already_set*>(&e) != nullptr) throw;
@@ -348,14 +353,14 @@ class Workspace {
     build_layout(w);
   }
 
-  void update(const VecIn& q, const VecIn& v) {
-    w.q = shaped(q, "q", w.model.nq, 1);
-    w.v = shaped(v, "v", w.model.nv, 1);
+  void update(const Vector& q, const Vector& v) {
+    w.q = shaped(*q, "q", w.model.nq, 1);
+    w.v = shaped(*v, "v", w.model.nv, 1);
     update_all(w);
   }
 
-  void update_positions(const VecIn& q) {
-    w.q = shaped(q, "q", w.model.nq, 1);
+  void update_positions(const Vector& q) {
+    w.q = shaped(*q, "q", w.model.nq, 1);
     pin::centerOfMass(w.model, *w.data, w.q, false);  // the forward kinematics, then the COM
     pin::updateFramePlacements(w.model, *w.data);
     write_positions(w);
@@ -386,9 +391,10 @@ class Workspace {
 PYBIND11_MODULE(_dynamics, m) {
   m.doc() = "The per-tick model terms and the tasks' kinematics, compiled.";
   py::class_<Workspace> workspace(
-      m, "Workspace", "Workspace(joints, frames, gravity, armature): Pinocchio's per-tick terms (control_core.dynamics)");
+      m, "Workspace",
+      "Workspace(joints, frames, gravity, armature): Pinocchio's per-tick terms (control_core.dynamics)");
   workspace
-      .def(py::init<const In&, const In&, const VecIn&, const VecIn&>(), py::arg("joints"), py::arg("frames"),
+      .def(py::init<const Matrix&, const Matrix&, const Vector&, const Vector&>(), py::arg("joints"), py::arg("frames"),
            py::arg("gravity"), py::arg("armature"))
       .def("update", &Workspace::update, py::arg("q"), py::arg("v"), "update(q (nq,), v (nv,)): every term of the tick")
       .def("update_positions", &Workspace::update_positions, py::arg("q"),

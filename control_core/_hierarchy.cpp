@@ -39,8 +39,9 @@
 // n_act is a run-time size, 1..16. For 12 (Dreamer's actuated joints) the torque space and each level's
 // size are compile-time sizes (one instantiation per level size, 1..12); any other n_act runs one
 // instantiation of dynamic sizes with fixed capacities (still no allocation). The fixed one is what the
-// controller runs: the dynamic one costs FIGURE more per control step at n_act = 12
-// (benchmarks/control_step.py, interleaved A/B).
+// controller runs because it is faster: the dynamic one at n_act = 12 makes the control step 1-2 us
+// slower (benchmarks/control_step.py, four interleaved passes each: medians 77.0-78.7 us against
+// 78.1-80.7, hot step 73.9-76.3 us against 76.0-77.5).
 
 #include "_binding.hpp"
 
@@ -50,6 +51,7 @@
 #include <cmath>
 #include <limits>
 #include <memory>
+#include <optional>
 #include <string>
 #include <utility>
 
@@ -57,9 +59,10 @@ namespace {
 
 namespace py = pybind11;
 using control_core::In;
+using control_core::Matrix;
 using control_core::VecIn;
+using control_core::Vector;
 using control_core::Index;
-using control_core::number;
 using control_core::raise;
 using control_core::RowMap;
 using control_core::RowMapMut;
@@ -295,17 +298,18 @@ class Hierarchy {
   }
 
   // Stacks the levels' rows: J* = J G, their rates J v and the three columns' biases J* c - Jdot v.
-  void start(const py::sequence& jacobians, const py::sequence& drifts, const In& unbar, const VecIn& v,
-             const In& phi, const In& bias_columns, const py::handle& xdot_out) {
+  void start(const py::sequence& jacobians, const py::sequence& drifts, const Matrix& unbar, const Vector& v,
+             const Matrix& phi, const Matrix& bias_columns, const py::handle& xdot_out) {
     const int n = n_;
-    const Index nv = unbar.rows();
-    shaped(unbar, "unbar", -1, n);
+    const Index nv = unbar->rows();
+    shaped(*unbar, "unbar", -1, n);
     if (nv < n || nv > kMaxVelocities) {
-      raise("ConfigError", "unbar rows", nv, "nv in [" + std::to_string(n) + ", " + std::to_string(kMaxVelocities) + "]");
+      raise("ConfigError", "unbar rows", nv,
+            "nv in [" + std::to_string(n) + ", " + std::to_string(kMaxVelocities) + "]");
     }
-    shaped(v, "v", nv, 1);
-    shaped(phi, "phi", n, n);
-    shaped(bias_columns, "bias_columns", n, 3);
+    shaped(*v, "v", nv, 1);
+    shaped(*phi, "phi", n, n);
+    shaped(*bias_columns, "bias_columns", n, 3);
     const size_t levels = py::len(jacobians);
     if (levels != py::len(drifts)) {
       raise("ConfigError", "drifts", std::to_string(py::len(drifts)) + " arrays",
@@ -315,21 +319,21 @@ class Hierarchy {
     Eigen::Matrix<double, kMaxRows, 1> drift_rows;
     Index rows = 0;
     for (size_t k = 0; k < levels; ++k) {
-      const std::string jname = "jacobians[" + std::to_string(k) + "]";
-      control_core::Input<In> jac(py::object(jacobians[k]), jname, -1, nv);
+      const Index index = static_cast<Index>(k);
+      control_core::Input<In> jac(py::object(jacobians[k]), {"jacobians", index}, -1, nv);
       const Index dim = (*jac).rows();
       if (dim < 1 || rows + dim > kMaxRows) {
-        raise("ConfigError", jname + " rows", dim, "1 or more, at most " + std::to_string(kMaxRows) + " in all (" +
-                                                       std::to_string(rows) + " before)");
+        raise("ConfigError", control_core::Name("jacobians", index).text() + " rows", dim,
+              "1 or more, at most " + std::to_string(kMaxRows) + " in all (" + std::to_string(rows) + " before)");
       }
-      control_core::Input<VecIn> drift(py::object(drifts[k]), "drifts[" + std::to_string(k) + "]", dim, 1);
+      control_core::Input<VecIn> drift(py::object(drifts[k]), {"drifts", index}, dim, 1);
       stacked.middleRows(rows, dim) = *jac;
       drift_rows.segment(rows, dim) = *drift;
       rows += dim;
     }
     if (rows < 1) raise("ConfigError", "jacobians", "none", "at least one level");
     auto xdot = control_core::output(xdot_out, "xdot_out", rows, 1);
-    loop_->start(stacked, drift_rows, static_cast<int>(rows), unbar, v, phi, bias_columns, xdot.data());
+    loop_->start(stacked, drift_rows, static_cast<int>(rows), *unbar, *v, *phi, *bias_columns, xdot.data());
     rows_ = static_cast<int>(rows);
   }
 
@@ -340,14 +344,16 @@ class Hierarchy {
       throw py::error_already_set();
     }
     const size_t count = py::len(levels_obj);
-    if (count < 1 || count > kMaxRows) raise("ConfigError", "levels", count, "1.." + std::to_string(kMaxRows) + " levels");
+    if (count < 1 || count > kMaxRows) {
+      raise("ConfigError", "levels", count, "1.." + std::to_string(kMaxRows) + " levels");
+    }
     Level levels[kMaxRows];
     int rows = 0;
     for (size_t k = 0; k < count; ++k) {
-      const std::string name = "levels[" + std::to_string(k) + "]";
+      const control_core::Name name("levels", static_cast<Index>(k));
       const py::object item = levels_obj[k];
       if (!py::isinstance<py::tuple>(item) || py::len(item) != 3) {
-        raise("ShapeError", name, py::repr(item).cast<std::string>(), "a (dim, threshold, yields) tuple");
+        raise("ShapeError", name.text(), py::repr(item).cast<std::string>(), "a (dim, threshold, yields) tuple");
       }
       const auto level = py::reinterpret_borrow<py::tuple>(item);
       Level& out = levels[k];
@@ -355,10 +361,10 @@ class Hierarchy {
         out.dim = level[0].cast<int>();
         out.threshold = level[1].cast<double>();
       } catch (const py::cast_error&) {
-        raise("ShapeError", name, py::repr(item).cast<std::string>(), "an int dim and a float threshold");
+        raise("ShapeError", name.text(), py::repr(item).cast<std::string>(), "an int dim and a float threshold");
       }
       if (out.dim < 1 || out.dim > n_ || rows + out.dim > rows_) {
-        raise("ConfigError", name + " dim", out.dim,
+        raise("ConfigError", name.text() + " dim", out.dim,
               "1.." + std::to_string(n_) + " rows at row " + std::to_string(rows) + " of the " +
                   std::to_string(rows_) + " stacked rows");
       }
@@ -372,7 +378,7 @@ class Hierarchy {
     auto cols = control_core::output(cols_obj, "cols_out", n_, 3);
     int sm_level = -1;
     SelfMotion sm{nullptr, 0.0, 0.0, 0.0, 0.0};
-    std::unique_ptr<control_core::Input<VecIn>> error;  // the self-motion level's error, read while solve() runs
+    std::optional<control_core::Input<VecIn>> error;  // the self-motion level's error, read while solve() runs
     if (!sm_obj.is_none()) {
       if (!py::isinstance<py::tuple>(sm_obj) || py::len(sm_obj) != 6) {
         raise("ShapeError", "self_motion", py::repr(sm_obj).cast<std::string>(), "(level, error, kp, kv, ke, dt)");
@@ -385,7 +391,8 @@ class Hierarchy {
         sm.ke = t[4].cast<double>();
         sm.dt = t[5].cast<double>();
       } catch (const py::cast_error&) {
-        raise("ShapeError", "self_motion", py::repr(sm_obj).cast<std::string>(), "(int, array, float, float, float, float)");
+        raise("ShapeError", "self_motion", py::repr(sm_obj).cast<std::string>(),
+              "(int, array, float, float, float, float)");
       }
       if (sm_level < 0 || sm_level >= static_cast<int>(count)) {
         raise("ConfigError", "self_motion level", sm_level, "0.." + std::to_string(count - 1));
@@ -393,7 +400,7 @@ class Hierarchy {
       if (!(sm.kv > 0.0 && sm.dt > 0.0)) {
         raise("ConfigError", "self_motion kv, dt", py::make_tuple(sm.kv, sm.dt), "both > 0");
       }
-      error = std::make_unique<control_core::Input<VecIn>>(t[1], "self_motion error", levels[sm_level].dim, 1);
+      error.emplace(t[1], "self_motion error", levels[sm_level].dim, 1);
       sm.error = (**error).data();
     }
     double* projs[kMaxRows] = {};
@@ -403,8 +410,9 @@ class Hierarchy {
         raise("ConfigError", "projectors", py::len(seq), "one per level (" + std::to_string(count) + ")");
       }
       for (size_t k = 0; k < count; ++k) {
-        projs[k] = control_core::output(py::object(seq[k]), "projectors[" + std::to_string(k) + "]", levels[k].dim,
-                                        levels[k].dim).data();
+        projs[k] = control_core::output(py::object(seq[k]), {"projectors", static_cast<Index>(k)}, levels[k].dim,
+                                        levels[k].dim)
+                       .data();
       }
     }
     int ranks[kMaxRows];
@@ -418,7 +426,7 @@ class Hierarchy {
 
  private:
   // yields: False, True or a (dim,) bool array, into out (dim); else a ShapeError naming the level.
-  static void read_yields(const py::handle& obj, int dim, const std::string& level, bool* out) {
+  static void read_yields(const py::handle& obj, int dim, const control_core::Name& level, bool* out) {
     if (obj.ptr() == Py_True || obj.ptr() == Py_False) {
       std::fill(out, out + dim, obj.ptr() == Py_True);
       return;
@@ -430,7 +438,7 @@ class Hierarchy {
         return;
       }
     }
-    raise("ShapeError", level + " yields", py::repr(obj).cast<std::string>(),
+    raise("ShapeError", level.text() + " yields", py::repr(obj).cast<std::string>(),
           "False, True or a (" + std::to_string(dim) + ",) bool array");
   }
 
@@ -440,19 +448,19 @@ class Hierarchy {
 };
 
 // posture.self_motion_acceleration: the same law for a given Phi and Phi_dot.
-void self_motion(const In& phi, const In& phi_dot, const VecIn& error, const VecIn& xdot, double kp, double kv, double ke,
-                 const py::handle& out_obj) {
-  const Index dim = phi.rows();
-  if (dim < 1 || dim > kMaxN || phi.cols() != dim) {
-    raise("ShapeError", "phi", control_core::shape_text(dim, phi.cols()),
+void self_motion(const Matrix& phi, const Matrix& phi_dot, const Vector& error, const Vector& xdot, double kp,
+                 double kv, double ke, const py::handle& out_obj) {
+  const Index dim = phi->rows();
+  if (dim < 1 || dim > kMaxN || phi->cols() != dim) {
+    raise("ShapeError", "phi", control_core::shape_text(dim, phi->cols()),
           "a square matrix of at most " + std::to_string(kMaxN) + " rows");
   }
-  shaped(phi_dot, "phi_dot", dim, dim);
-  shaped(error, "error", dim, 1);
-  shaped(xdot, "xdot", dim, 1);
+  shaped(*phi_dot, "phi_dot", dim, dim);
+  shaped(*error, "error", dim, 1);
+  shaped(*xdot, "xdot", dim, 1);
   auto out = control_core::output(out_obj, "out", dim, 1);
   if (!(kv > 0.0)) raise("ConfigError", "kv", kv, "> 0");
-  self_motion_law(phi, phi_dot, error.data(), xdot.data(), kp, kv, ke, out.data());
+  self_motion_law(*phi, *phi_dot, error->data(), xdot->data(), kp, kv, ke, out.data());
 }
 
 }  // namespace
@@ -470,8 +478,10 @@ PYBIND11_MODULE(_hierarchy, m) {
            py::arg("self_motion"), py::arg("projectors"),
            "solve(levels, a_ref (rows,), cols_out (n, 3), self_motion, projectors) -> ranks: the level loop "
            "(levels: (dim, threshold, yields) each; self_motion: None or (level, error, kp, kv, ke, dt))")
-      .def("forget", &Hierarchy::forget, "forget(): no last projector (the next self-motion level starts with Phi_dot = 0)");
+      .def("forget", &Hierarchy::forget,
+           "forget(): no last projector (the next self-motion level starts with Phi_dot = 0)");
   m.def("self_motion", &self_motion, py::arg("phi"), py::arg("phi_dot"), py::arg("error"), py::arg("xdot"),
         py::arg("kp"), py::arg("kv"), py::arg("ke"), py::arg("out"),
-        "self_motion(phi, phi_dot, error, xdot, kp, kv, ke, out): the posture's self-motion law (control_core.posture)");
+        "self_motion(phi, phi_dot, error, xdot, kp, kv, ke, out): the posture's self-motion law "
+        "(control_core.posture)");
 }

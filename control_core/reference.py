@@ -7,7 +7,8 @@ tests compare the compiled ones against these. Each follows its .cpp's algebra l
 - Hierarchy, self_motion: control_core/_hierarchy.cpp (the level loop, control_core.controller);
 - Reduction, HandResidual: control_core/_constraints.cpp (control_core.constraints, control_core.hand_force);
 - Workspace: control_core/_dynamics.cpp (control_core.dynamics, the tasks' kinematics).
-About ten times slower than the compiled code: not for the 1 kHz loop of a real robot.
+A closed loop on these runs about 3.5 times slower (0.6 ms a tick against 0.17 ms, the simulation
+included): for prototypes and checks, not for the 1 kHz loop of a real robot.
 """
 
 from __future__ import annotations

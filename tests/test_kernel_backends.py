@@ -34,7 +34,6 @@ def closed_loop(cm) -> tuple[np.ndarray, np.ndarray]:
     return np.array(torques), np.array(qpos)
 
 
-@pytest.mark.slow
 def test_the_numpy_reference_runs_the_same_closed_loop(controller_model, monkeypatch):
     monkeypatch.setenv("DREAMER_KERNELS", "compiled")
     tau, qpos = closed_loop(controller_model)
