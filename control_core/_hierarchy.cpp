@@ -17,7 +17,7 @@
 //     jacobians: per level J_k (dim_k, nv), drifts: per level Jdot_k v (dim_k,); the levels' rows are
 //     stacked (rows in all), J* = J G, their rates J v written to xdot_out, and the three torque
 //     columns' biases J* c - Jdot v formed (c: control_core.constraints' bias_columns)
-//   ranks = h.solve(levels, a_ref (rows,), cols_out (n, 3), self_motion, projectors)
+//   ranks = h.solve(levels, a_ref (rows,), cols_out (n, 3), self_motion, projectors, level_cols_out)
 //     levels: per level (dim, threshold, yields), in priority order, covering the stacked rows;
 //     a_ref: the levels' references, stacked; self_motion: None, or (level, error (dim,), kp, kv, ke,
 //     dt) for a level whose reference is the self-motion law (its Phi: control_core.linalg.psd_pinv's
@@ -25,7 +25,9 @@
 //     rows of a_ref; projectors: None, or per level a (dim, dim) output for the projector it used (the
 //     self-motion level's Phi; every other level's onto the directions it inverts exactly). cols_out:
 //     the law's torque, the hold torque and the hold without the external force
-//     (control_core.controller); ranks: a tuple, one per level.
+//     (control_core.controller); level_cols_out: None, or (n, levels) for each level's share of the law's
+//     torque beyond the hold (at most 8 levels; they sum to cols_out's first column minus its second:
+//     the limits of control_core.limits scale them level by level); ranks: a tuple, one per level.
 //
 // One call for the whole loop: through one call per level and step, the calls' parsing cost more
 // than their arithmetic.
@@ -72,6 +74,7 @@ constexpr int kDreamerN = 12;  // Dreamer's actuated joints: the torque space of
 constexpr int kMaxN = 16;      // the largest torque space (and level) of the dynamic-size one
 constexpr int kMaxRows = 32;
 constexpr int kMaxVelocities = 32;  // nv
+constexpr int kMaxLevelCols = 8;    // levels whose shares of the torque solve() gives apart (level_cols_out)
 
 // A size's compile-time capacity: the size itself, or `max` for a dynamic one.
 constexpr int cap(int size, int max) { return size == Eigen::Dynamic ? max : size; }
@@ -118,9 +121,10 @@ class Loop {
   virtual void start(const Stack& jac, const Eigen::Matrix<double, kMaxRows, 1>& drift, int rows, const In& unbar,
                      const VecIn& v, const In& phi, const In& columns, double* xdot) = 0;
   // The levels in priority order (rows in all: start()'s), a_ref (rows,), per level a projector output or
-  // nullptr, the self-motion level (-1: none); cols_out (n, 3) and the ranks.
+  // nullptr, the self-motion level (-1: none); cols_out (n, 3), the levels' shares (n, count) into
+  // level_cols_out unless null, and the ranks.
   virtual void solve(const Level* levels, int count, double* a_ref, int sm_level, const SelfMotion& sm,
-                     double* const* projectors, double* cols_out, int* ranks) = 0;
+                     double* const* projectors, double* cols_out, double* level_cols_out, int* ranks) = 0;
   virtual void forget() = 0;
 };
 
@@ -155,8 +159,10 @@ class LoopOf final : public Loop {
   }
 
   void solve(const Level* levels, int count, double* a_ref, int sm_level, const SelfMotion& sm,
-             double* const* projectors, double* cols_out, int* ranks) override {
+             double* const* projectors, double* cols_out, double* level_cols_out, int* ranks) override {
     cols_.setZero(n_, 3);
+    shares_ = level_cols_out != nullptr ? count : 0;
+    if (shares_ > 0) level_cols_.setZero(n_, shares_);
     row_ = 0;
     has_null_ = false;
     for (int k = 0; k < count; ++k) {
@@ -164,13 +170,14 @@ class LoopOf final : public Loop {
       const bool last = k == count - 1;  // the last level's null space: unused
       const SelfMotion* law = k == sm_level ? &sm : nullptr;
       if constexpr (N == Eigen::Dynamic) {
-        ranks[k] = run_level<Eigen::Dynamic>(level, a_ref + row_, last, law, projectors[k]);
+        ranks[k] = run_level<Eigen::Dynamic>(level, k, a_ref + row_, last, law, projectors[k]);
       } else {
         static constexpr auto kLevels = level_functions(std::make_integer_sequence<int, N>());  // run_level<1..N>
-        ranks[k] = (this->*kLevels[level.dim - 1])(level, a_ref + row_, last, law, projectors[k]);
+        ranks[k] = (this->*kLevels[level.dim - 1])(level, k, a_ref + row_, last, law, projectors[k]);
       }
     }
     RowMapMut(cols_out, n_, 3) = cols_;
+    if (shares_ > 0) RowMapMut(level_cols_out, n_, shares_) = level_cols_;
   }
 
   void forget() override { prev_rank_ = -1; }
@@ -179,9 +186,11 @@ class LoopOf final : public Loop {
   // One level of Dim rows at row_, and its rank: the damped pseudo-inverse of its metric
   // (control_core.linalg.psd_pinv's rule; NaN throughout for a non-finite metric), the self-motion law
   // on its projector if sm is set (written into a_ref), the projector into proj_out unless null, its
-  // torque on the three columns, and the null space for the levels below it unless last.
+  // torque on the three columns (and on the levels' shares, if asked: level k adds its reference there,
+  // and a strict row cancels what the higher levels' references do to it, as in the law's column), and the
+  // null space for the levels below it unless last.
   template <int Dim>
-  int run_level(const Level& level, double* a_ref, bool last, const SelfMotion* sm, double* proj_out) {
+  int run_level(const Level& level, int k, double* a_ref, bool last, const SelfMotion* sm, double* proj_out) {
     constexpr int MaxDim = cap(Dim, MaxN);
     const int dim = level.dim;
     using Dd = Small<Dim, Dim, MaxDim, MaxDim>;
@@ -251,6 +260,17 @@ class LoopOf final : public Loop {
     Small<Dim, 3, MaxDim, 3> force;
     force = lam.lazyProduct(rhs);
     cols_ += j_prec.transpose().lazyProduct(force);  // J*_{k|prec}^T Lambda*_{k|prec} rhs
+    if (shares_ > 0) {
+      Small<Dim, Eigen::Dynamic, MaxDim, kMaxLevelCols> share_rhs;
+      share_rhs = -j_phi_.template middleRows<Dim>(row_, dim).lazyProduct(level_cols_);
+      for (int i = 0; i < dim; ++i) {
+        if (level.yields[i]) share_rhs.row(i).setZero();
+        share_rhs(i, k) += a_ref[i];
+      }
+      Small<Dim, Eigen::Dynamic, MaxDim, kMaxLevelCols> share_force;
+      share_force = lam.lazyProduct(share_rhs);
+      level_cols_ += j_prec.transpose().lazyProduct(share_force);
+    }
     if (!last) {  // N*_prec -= Jbar* J*_{k|prec}, Jbar* = phi* J^T Lambda*
       Small<N, Dim, MaxN, MaxDim> jbar;
       jbar = phi_jt.lazyProduct(lam);
@@ -262,7 +282,7 @@ class LoopOf final : public Loop {
     return rank;
   }
 
-  using LevelFunction = int (LoopOf::*)(const Level&, double*, bool, const SelfMotion*, double*);
+  using LevelFunction = int (LoopOf::*)(const Level&, int, double*, bool, const SelfMotion*, double*);
   template <int... D>
   static constexpr std::array<LevelFunction, sizeof...(D)> level_functions(std::integer_sequence<int, D...>) {
     return {&LoopOf::run_level<D + 1>...};
@@ -278,6 +298,8 @@ class LoopOf final : public Loop {
   Eigen::Matrix<double, kMaxRows, 1> sizes_, xdot_;  // per stacked row: its size (start()) and its rate J v
   Square phi_, null_;
   Eigen::Matrix<double, N, 3, Eigen::RowMajor, MaxN, 3> cols_;
+  Eigen::Matrix<double, N, Eigen::Dynamic, Eigen::RowMajor, MaxN, kMaxLevelCols> level_cols_;  // the shares
+  int shares_ = 0;  // levels whose shares this solve() gives (0: none asked)
   // The self-motion level's projector of the last tick and its rank (-1: none), for Phi_dot.
   Mat<MaxN, MaxN> prev_proj_;
   int prev_rank_ = -1;
@@ -338,7 +360,7 @@ class Hierarchy {
   }
 
   py::tuple solve(const py::sequence& levels_obj, const py::handle& a_obj, const py::handle& cols_obj,
-                  const py::handle& sm_obj, const py::handle& proj_obj) {
+                  const py::handle& sm_obj, const py::handle& proj_obj, const py::handle& shares_obj) {
     if (rows_ == 0) {
       PyErr_SetString(PyExc_RuntimeError, "solve() before start(): no levels are stacked");
       throw py::error_already_set();
@@ -415,8 +437,15 @@ class Hierarchy {
                        .data();
       }
     }
+    double* shares = nullptr;
+    if (!shares_obj.is_none()) {
+      if (count > kMaxLevelCols) {
+        raise("ConfigError", "level_cols_out", count, "at most " + std::to_string(kMaxLevelCols) + " levels");
+      }
+      shares = control_core::output(shares_obj, "level_cols_out", n_, static_cast<Index>(count)).data();
+    }
     int ranks[kMaxRows];
-    loop_->solve(levels, static_cast<int>(count), a_ref.data(), sm_level, sm, projs, cols.data(), ranks);
+    loop_->solve(levels, static_cast<int>(count), a_ref.data(), sm_level, sm, projs, cols.data(), shares, ranks);
     py::tuple out(count);
     for (size_t k = 0; k < count; ++k) out[k] = py::int_(ranks[k]);
     return out;
@@ -475,9 +504,10 @@ PYBIND11_MODULE(_hierarchy, m) {
            "start(jacobians, drifts, unbar (nv, n), v (nv,), phi (n, n), bias_columns (n, 3), xdot_out (rows,)): "
            "a new tick's stacked levels")
       .def("solve", &Hierarchy::solve, py::arg("levels"), py::arg("a_ref"), py::arg("cols_out"),
-           py::arg("self_motion"), py::arg("projectors"),
-           "solve(levels, a_ref (rows,), cols_out (n, 3), self_motion, projectors) -> ranks: the level loop "
-           "(levels: (dim, threshold, yields) each; self_motion: None or (level, error, kp, kv, ke, dt))")
+           py::arg("self_motion"), py::arg("projectors"), py::arg("level_cols_out") = py::none(),
+           "solve(levels, a_ref (rows,), cols_out (n, 3), self_motion, projectors, level_cols_out=None) -> ranks: "
+           "the level loop (levels: (dim, threshold, yields) each; self_motion: None or (level, error, kp, kv, ke, "
+           "dt); level_cols_out: None or (n, levels), each level's share of the torque beyond the hold)")
       .def("forget", &Hierarchy::forget,
            "forget(): no last projector (the next self-motion level starts with Phi_dot = 0)");
   m.def("self_motion", &self_motion, py::arg("phi"), py::arg("phi_dot"), py::arg("error"), py::arg("xdot"),

@@ -23,9 +23,10 @@ level's coordinate and rate alone, so all run between the kernel's two calls of 
 law needs its level's projector and runs in the kernel (control_core.posture calls the
 same compiled law).
 
-Limits (control_core.limits): the torque is affine in the task references, so a limit (the support guard:
-every wheel pressed on the ground) blends between the torque that holds every task acceleration at zero
-and the full one, with the largest weight it admits; the controller takes the smallest over its limits.
+Limits (control_core.limits): the torque is the hold torque (every task acceleration at zero) plus each
+level's share, its reference carried through the levels below it (the kernel gives the shares apart); a
+limit (the support guard: every wheel pressed on the ground) lowers the levels' weights, the lowest levels
+first, and the controller blends tau = hold + sum_k w_k share_k.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ class ControlOutput(NamedTuple):
     saturated: np.ndarray
     levels: tuple[LevelReport, ...]
     valid: bool
-    support_scale: float = 1.0  # 0..1, how much of the references the support guard let through
+    support_scale: float = 1.0  # 0..1, the top level's weight the limits let through (control_core.limits)
 
 
 class WholeBodyController:
@@ -96,7 +97,7 @@ class WholeBodyController:
         self.limits = list(limits)
         PostureGains(1.0, 1.0, posture_ke)  # validate ke once, here
         self._posture_gains: tuple = (None, None)  # ((task gains, ke), PostureGains) last used
-        self.support_scale = 1.0  # the limits' weight of the references at the last tick
+        self.support_scale = 1.0  # the top level's weight the limits let through at the last tick
         self._last_tau = np.zeros(len(self.torque_limits))
         self._hierarchy = kernels().Hierarchy(constraints.n_act, RANK_RTOL, PHI_ENTER)
 
@@ -154,7 +155,8 @@ class WholeBodyController:
             levels.append((task.dim, task.singular_threshold, task.yields))
             row = end
         cols = np.empty((cons.n_act, 3))  # new each tick: tau and the reports outlive it
-        ranks = hierarchy.solve(levels, a_all, cols, self_motion, None)
+        shares = np.empty((cons.n_act, len(tasks))) if self.limits else None  # each level's share, for the limits
+        ranks = hierarchy.solve(levels, a_all, cols, self_motion, None, shares)
         reports, row = [], 0
         for task, error, rank in zip(tasks, errors, ranks, strict=True):
             reports.append(LevelReport(task.name, error, a_all[row : row + task.dim], rank))
@@ -162,11 +164,13 @@ class WholeBodyController:
         tau, hold = cols[:, 0], cols[:, 1]
         scale = 1.0
         if self.limits:
-            # The law is affine in the references: between holding every task's acceleration at zero and the
-            # full references, take the largest step every limit admits.
+            # tau = hold + sum_k w_k share_k: every limit lowers the levels' weights, the top level's last
+            # (control_core.limits).
+            weights = [1.0] * len(tasks)
             for limit in self.limits:
-                scale = min(scale, limit.scale(cons, cols))
-            tau = hold + scale * (tau - hold)
+                limit.weigh(cons, cols, shares, weights)
+            scale = weights[0]
+            tau = hold + (tau - hold) if min(weights) == 1.0 else hold + shares @ np.array(weights)
         self.support_scale = scale
         return self._limit(tau, tuple(reports), scale)
 

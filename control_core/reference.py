@@ -37,6 +37,7 @@ from control_core.linalg import psd_pinv
 MAX_N = 16  # the largest torque space, as compiled
 MAX_ROWS = 32  # stacked task rows
 MAX_VELOCITIES = 32  # nv
+MAX_LEVEL_COLS = 8  # levels whose shares of the torque solve() gives apart (level_cols_out)
 
 
 def _shape_text(shape: tuple[int, ...]) -> str:
@@ -177,8 +178,10 @@ class Hierarchy:
         cols_out: np.ndarray,
         self_motion: tuple | None,
         projectors: Sequence[np.ndarray] | None,
+        level_cols_out: np.ndarray | None = None,
     ) -> tuple[int, ...]:
-        """The level loop: the three torque columns into cols_out (n, 3), the ranks returned."""
+        """The level loop: the three torque columns into cols_out (n, 3), each level's share of the law's torque
+        beyond the hold into level_cols_out (n, levels) if given, the ranks returned."""
         if self._rows == 0:
             raise RuntimeError("solve() before start(): no levels are stacked")
         if not 1 <= len(levels) <= MAX_ROWS:
@@ -217,6 +220,12 @@ class Hierarchy:
                 _output(f"projectors[{k}]", p, (d, d))
                 for k, (p, (d, _, _)) in enumerate(zip(projectors, checked, strict=True))
             ]
+        shares = None
+        if level_cols_out is not None:
+            if len(levels) > MAX_LEVEL_COLS:
+                raise ConfigError("level_cols_out", len(levels), f"at most {MAX_LEVEL_COLS} levels")
+            shares = _output("level_cols_out", level_cols_out, (n, len(levels)))
+            level_total = np.zeros((n, len(levels)))
         j, phi, j_phi = self._j, self._phi, self._j_phi
         total = np.zeros((n, 3))
         null = None
@@ -247,12 +256,19 @@ class Hierarchy:
             rhs[mask, 1] = rhs[mask, 2]
             rhs[:, 0] += a[rows]
             total += j_prec.T @ (lam @ rhs)
+            if shares is not None:  # a strict row cancels what the higher levels' references do to it
+                level_rhs = -j_phi[rows] @ level_total
+                level_rhs[mask] = 0.0
+                level_rhs[:, k] += a[rows]
+                level_total += j_prec.T @ (lam @ level_rhs)
             if k < len(checked) - 1:
                 jbar_j = phi_jt @ lam @ j_prec
                 null = np.eye(n) - jbar_j if null is None else null - jbar_j
             ranks.append(rank)
             row += dim
         cols[:] = total
+        if shares is not None:
+            shares[:] = level_total
         return tuple(ranks)
 
     def forget(self) -> None:

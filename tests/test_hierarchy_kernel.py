@@ -104,6 +104,49 @@ def test_other_torque_spaces_run_the_dynamic_size_loop(n):
     assert_same(loop(Hierarchy, stack, levels), loop(reference.Hierarchy, stack, levels))
 
 
+@pytest.mark.parametrize("n", [12, 7])
+def test_the_levels_shares_sum_to_the_law_beyond_the_hold_and_each_moves_no_strict_level_above_it(n):
+    """level_cols_out: level k's share carries its reference through the levels below; the shares add up to
+    the law's torque less the hold, compiled and numpy alike, and a share leaves every strict level above its
+    own at zero acceleration (J*_j phi* share_k = 0 for j < k) and gives its own level its reference."""
+    rng = np.random.default_rng(n)
+    dims = [2, 3, 1, n - 6]
+    stack = random_stack(rng, dims, n=n)
+    stack.columns[:, 1] = stack.columns[:, 0]  # the law and the hold share their bias (the controller's columns)
+    yields = np.array([True, False, True])
+    refs = [rng.normal(size=d) for d in dims]
+    levels = [(d, 0.0, a, yields if k == 1 else False) for k, (d, a) in enumerate(zip(dims, refs, strict=True))]
+    shares = {}
+    for kind in (Hierarchy, reference.Hierarchy):
+        h = kind(n, RANK_RTOL, PHI_ENTER)
+        xdot = np.empty(sum(dims))
+        h.start(*stack, xdot)
+        cols, out = np.empty((n, 3)), np.empty((n, len(dims)))
+        h.solve([(d, t, y) for d, t, _, y in levels], np.concatenate(refs), cols, None, None, out)
+        np.testing.assert_allclose(out.sum(axis=1), cols[:, 0] - cols[:, 1], atol=1e-9 * np.abs(cols).max())
+        shares[kind] = out
+    np.testing.assert_allclose(shares[Hierarchy], shares[reference.Hierarchy], atol=1e-9)
+    j_star = np.concatenate(stack.jacobians) @ stack.unbar @ stack.phi
+    rows = np.cumsum([0, *dims])
+    for k in range(len(dims)):
+        acc = j_star @ shares[Hierarchy][:, k]
+        np.testing.assert_allclose(acc[rows[0] : rows[k]], 0.0, atol=1e-8)  # the strict levels above
+        own = acc[rows[k] : rows[k + 1]]
+        if k != 1:  # the yielding level's own rows are not all exact
+            np.testing.assert_allclose(own, refs[k], atol=1e-8)
+
+
+@BOTH
+def test_shares_for_more_levels_than_the_kernel_gives_apart_are_refused(kind):
+    rng = np.random.default_rng(1)
+    dims = [1] * 9
+    stack = random_stack(rng, dims)
+    h = kind(N, RANK_RTOL, PHI_ENTER)
+    h.start(*stack, np.empty(9))
+    with pytest.raises(ConfigError, match="level_cols_out"):
+        h.solve([(1, 0.0, False)] * 9, np.zeros(9), np.empty((N, 3)), None, None, np.empty((N, 9)))
+
+
 def test_a_yielding_level_takes_the_external_free_column():
     rng = np.random.default_rng(7)
     stack = random_stack(rng, [2, 3])

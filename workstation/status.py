@@ -55,7 +55,7 @@ def status_fields(nq_true: int) -> tuple[BoxField, ...]:
         BoxField("posture_error", 1, "posture task error norm, rad"),
         BoxField("wheel_load", 3, "wheel normal forces the controller's model predicts, N"),
         BoxField("wheel_load_true", 3, "wheel normal forces in the simulation, N (NaN on a real bus)"),
-        BoxField("support_scale", 1, "the support guard's weight of the references, 0..1"),
+        BoxField("support_scale", 1, "the support guard's weight of the top level's (COM's) reference, 0..1"),
         BoxField("drive_state", n, "CiA 402 state per drive (hw_bridge.cia402.State value)"),
         BoxField("drive_fault", n, "latched fault code per drive (0 none, -1 feedback lost, else EMCY code)"),
         BoxField("tau", n, "commanded torque per drive, N m"),

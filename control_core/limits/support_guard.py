@@ -1,11 +1,18 @@
-"""The support guard: every wheel stays pressed on the ground.
+"""The support guard: every wheel stays pressed on the ground, the higher levels kept first.
 
 The model's wheel contacts are bilateral, so the law can ask the floor to pull a wheel down (hundreds of
 newtons on the front wheel when the COM goal jumps on a slope), and the real robot would tip. The guard
-takes the largest weight of the references that keeps every predicted normal force above min_normal_force.
-With max_load_swing set (N), the references may not take more than that off a wheel's load under the hold
-torque either: the omni wheels' rollers swing the rear wheels' loads by up to +-150-200 N at walking speed,
-so a reference that unloads a wheel by as much lifts it though the model still predicts a load.
+keeps every predicted normal force above min_normal_force; with max_load_swing set (N), the references may
+not take more than that off a wheel's load under the hold torque either: the omni wheels' rollers swing the
+rear wheels' loads by up to +-150-200 N at walking speed, so a reference that unloads a wheel by as much
+lifts it though the model still predicts a load.
+
+Where the full law would break the floor, the guard goes down the levels (control_core.limits): each level
+keeps the largest weight of its share that the wheels' loads, under the hold and the levels above at their
+weights, allow. So the COM (the top level) keeps its correction as long as the floor allows it, and the
+hand, the base and the posture give way first. Scaling all references by one weight instead holds the COM's
+correction back as much as the base's acceleration: led over a 12 degree ramp's foot at 0.6 m/s from
+1.8 m, or 15 degrees off its fall line, the COM then drifts off the support until the robot tips.
 """
 
 from __future__ import annotations
@@ -19,33 +26,62 @@ from control_core.limits import Limit
 
 
 class SupportGuard(Limit):
-    """min_normal_force (N); max_load_swing (N) or None, set by the core each tick; least_wheel_load (N): the
-    smallest wheel load the model predicts under the last tick's blended torque (-inf for a non-finite one)."""
+    """min_normal_force (N); max_load_swing (N) or None, set by the core each tick. After a tick: loads (3,) N,
+    the wheel loads the model predicts under the weighted torque, hold_loads (3,) N under the hold torque, and
+    least_wheel_load (N), the smallest of loads (-inf for a non-finite prediction)."""
 
     def __init__(self, min_normal_force: float) -> None:
         self.min_normal_force = min_normal_force
         self.max_load_swing: float | None = None
         self.least_wheel_load = math.inf
+        self.loads = np.full(3, math.inf)
+        self.hold_loads = np.full(3, math.inf)
 
     def reset(self) -> None:
-        """Forget the last tick's least load."""
+        """Forget the last tick's loads."""
         self.least_wheel_load = math.inf
 
-    def scale(self, cons: ConstrainedDynamics, cols: np.ndarray) -> float:
-        """The weight that keeps every wheel loaded, from the model's normal forces under the three columns."""
-        return self.weight(cons.normal_forces(cols).tolist())
+    def weigh(self, cons: ConstrainedDynamics, cols: np.ndarray, shares: np.ndarray, weights: list[float]) -> None:
+        """Lower the weights so that every wheel keeps its floor (the module says how)."""
+        forces = cons.normal_forces(cols).tolist()  # per wheel: under the full torque, the hold, the hold w/o f
+        full = [ff for ff, _, _ in forces]
+        hold = [fh for _, fh, _ in forces]
+        self.hold_loads = np.array(hold)
+        if not math.isfinite(sum(full) + sum(hold)):  # a non-finite prediction is no load (the tilt term fades)
+            self.loads, self.least_wheel_load = np.array(full), -math.inf
+            return
+        floors = self.floors(hold)
+        if all(ff >= floor or ff >= fh for ff, fh, floor in zip(full, hold, floors, strict=True)):
+            # The full law keeps every floor (its loads as the blend at weight 1 gives them).
+            self.loads = np.array([fh + 1.0 * (ff - fh) for ff, fh in zip(full, hold, strict=True)])
+            self.least_wheel_load = min(self.loads.tolist())
+            return
+        # Each share's effect on the loads: normal_forces is affine (f = base - k tau), so k share_k is what
+        # the share adds at weight 1.
+        base = cons.normal_forces(np.zeros((len(shares), 1)))[:, 0]
+        effects = (cons.normal_forces(shares) - base[:, None]).T.tolist()  # per level: per wheel, N
+        self.loads = np.array(self.lexicographic(hold, floors, effects, weights))
+        self.least_wheel_load = float(self.loads.min())
 
-    def weight(self, forces: list[list[float]]) -> float:
-        """forces: per wheel, its predicted normal force (N) under the full torque, the hold torque and the hold
-        without the external force. The largest weight in [0, 1]; sets least_wheel_load."""
-        scale, least = 1.0, math.inf
+    def floors(self, hold: list[float]) -> list[float]:
+        """Per wheel, the least load (N) the references may leave it: the floor, or with max_load_swing its
+        hold load less the swing, whichever is higher."""
         f_min, swing = self.min_normal_force, self.max_load_swing
-        for ff, fh, _ in forces:
-            floor = f_min if swing is None else max(f_min, fh - swing)
-            if ff < floor and fh > ff:
-                scale = min(scale, max(0.0, (fh - floor) / (fh - ff)))
-        for ff, fh, _ in forces:
-            least = min(least, fh + scale * (ff - fh))
-        # Python's min passes NaN over; a non-finite prediction is no load at all (the tilt term fades out).
-        self.least_wheel_load = least if math.isfinite(sum(forces[0] + forces[1] + forces[2])) else -math.inf
-        return scale
+        return [f_min if swing is None else max(f_min, fh - swing) for fh in hold]
+
+    @staticmethod
+    def lexicographic(
+        hold: list[float], floors: list[float], effects: list[list[float]], weights: list[float]
+    ) -> list[float]:
+        """Lower the weights in place, top level first, and return the loads (N) under them. hold: per wheel
+        its load under the hold torque; floors: per wheel its least load; effects: per level, per wheel, the
+        load its share adds at weight 1. A share that unloads a wheel already at its floor gets weight 0."""
+        loads = list(hold)
+        for k, effect in enumerate(effects):
+            w = weights[k]
+            for load, floor, e in zip(loads, floors, effect, strict=True):
+                if e < 0.0 and w > 0.0:
+                    w = 0.0 if load <= floor else min(w, (load - floor) / -e)
+            weights[k] = w
+            loads = [load + w * e for load, e in zip(loads, effect, strict=True)]
+        return loads
