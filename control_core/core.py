@@ -426,7 +426,7 @@ class ControlCore:
         vx, vy, _ = self.dyn.base_velocity().tolist()
         # The hand error of the previous tick: evaluating the task again here would repeat work the
         # controller does anyway.
-        self.base.goal_velocity, pulled = self.lead.update(self.hand_force.force)
+        self.base.goal_velocity, pulled = self.lead.update(self.hand_force.force, (vx, vy), self.base.gains.kv)
         engaged = active and intent.base_enabled
         if self.parking.update(math.hypot(vx, vy), self._last_hand_error, pulled, engaged):
             self._hold_base_here()

@@ -82,6 +82,8 @@ class LeadSettings:
     force: float
     admittance: float
     damping: float
+    max_accel: float
+    max_speed: float
 
 
 @dataclass(frozen=True)

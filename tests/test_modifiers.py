@@ -64,12 +64,22 @@ def test_a_base_creeping_between_the_two_speeds_stays_parked_but_never_parks():
 
 
 # -- the lead ------------------------------------------------------------------
-def test_the_lead_velocity_goal_is_the_admittance_times_the_horizontal_pull():
-    lead = LeadAdmittance(T.lead)
-    goal, pulled = lead.update(np.array([30.0, -10.0, 50.0]))
-    assert np.array_equal(goal, [T.lead.admittance * 30.0, T.lead.admittance * -10.0, 0.0]) and pulled
-    _, pulled = lead.update(np.array([0.9 * T.lead.force, 0.0, 100.0]))  # a vertical push does not lead
-    assert not pulled
+def test_the_lead_velocity_goal_is_the_admittance_times_the_horizontal_pull_within_reach():
+    lead, damping = LeadAdmittance(T.lead), 2.0
+    goal, pulled = lead.update(np.array([10.0, -5.0, 50.0]), (0.1, -0.05), damping)
+    assert np.allclose(goal, [T.lead.admittance * 10.0, T.lead.admittance * -5.0, 0.0]) and not pulled
+    _, pulled = lead.update(np.array([0.9 * T.lead.force, 0.6 * T.lead.force, 100.0]), (0.0, 0.0), damping)
+    assert pulled  # the horizontal pull's size counts, not one axis, nor a vertical push
+
+
+def test_the_lead_asks_at_most_its_acceleration_of_the_base_and_at_most_its_speed():
+    lead, damping = LeadAdmittance(T.lead), 2.0
+    goal, _ = lead.update(np.array([60.0, 0.0, 0.0]), (0.1, 0.0), damping)  # 1.2 m/s asked from 0.1 m/s
+    assert damping * (goal[0] - 0.1) == pytest.approx(T.lead.max_accel)
+    goal, _ = lead.update(np.zeros(3), (0.8, 0.6), damping)  # the push ended: the stop is bounded too
+    assert damping * np.hypot(goal[0] - 0.8, goal[1] - 0.6) == pytest.approx(T.lead.max_accel)
+    goal, _ = lead.update(np.array([0.0, 0.0, 0.0]), (12.0, 0.0), damping)  # an estimate running away
+    assert np.hypot(goal[0], goal[1]) == pytest.approx(T.lead.max_speed)
 
 
 # -- arm shaping -----------------------------------------------------------------
