@@ -26,42 +26,39 @@ from control_core.limits import Limit
 
 
 class SupportGuard(Limit):
-    """min_normal_force (N); max_load_swing (N) or None, set by the core each tick. After a tick: loads (3,) N,
-    the wheel loads the model predicts under the weighted torque, hold_loads (3,) N under the hold torque, and
-    least_wheel_load (N), the smallest of loads (-inf for a non-finite prediction)."""
+    """min_normal_force (N); max_load_swing (N) or None, set by the core each tick; least_wheel_load (N): the
+    smallest wheel load the model predicts under the last tick's weighted torque (-inf for a non-finite one)."""
 
     def __init__(self, min_normal_force: float) -> None:
         self.min_normal_force = min_normal_force
         self.max_load_swing: float | None = None
         self.least_wheel_load = math.inf
-        self.loads = np.full(3, math.inf)
-        self.hold_loads = np.full(3, math.inf)
 
     def reset(self) -> None:
-        """Forget the last tick's loads."""
+        """Forget the last tick's least load."""
         self.least_wheel_load = math.inf
 
     def weigh(self, cons: ConstrainedDynamics, cols: np.ndarray, shares: np.ndarray, weights: list[float]) -> None:
         """Lower the weights so that every wheel keeps its floor (the module says how)."""
         forces = cons.normal_forces(cols).tolist()  # per wheel: under the full torque, the hold, the hold w/o f
-        full = [ff for ff, _, _ in forces]
         hold = [fh for _, fh, _ in forces]
-        self.hold_loads = np.array(hold)
-        if not math.isfinite(sum(full) + sum(hold)):  # a non-finite prediction is no load (the tilt term fades)
-            self.loads, self.least_wheel_load = np.array(full), -math.inf
-            return
         floors = self.floors(hold)
-        if all(ff >= floor or ff >= fh for ff, fh, floor in zip(full, hold, floors, strict=True)):
-            # The full law keeps every floor (its loads as the blend at weight 1 gives them).
-            self.loads = np.array([fh + 1.0 * (ff - fh) for ff, fh in zip(full, hold, strict=True)])
-            self.least_wheel_load = min(self.loads.tolist())
+        # In floats, one pass: the 1 kHz path's common case is a law that keeps every floor.
+        least, binding = math.inf, False
+        for (ff, fh, _), floor in zip(forces, floors, strict=True):
+            binding = binding or (ff < floor and fh > ff)
+            least = min(least, fh + 1.0 * (ff - fh))
+        # Python's min passes NaN over; a non-finite prediction is no load at all (the tilt term fades out).
+        if not math.isfinite(sum(forces[0] + forces[1] + forces[2])):
+            self.least_wheel_load = -math.inf
             return
-        # Each share's effect on the loads: normal_forces is affine (f = base - k tau), so k share_k is what
-        # the share adds at weight 1.
-        base = cons.normal_forces(np.zeros((len(shares), 1)))[:, 0]
-        effects = (cons.normal_forces(shares) - base[:, None]).T.tolist()  # per level: per wheel, N
-        self.loads = np.array(self.lexicographic(hold, floors, effects, weights))
-        self.least_wheel_load = float(self.loads.min())
+        if binding:
+            # Each share's effect on the loads: normal_forces is affine (f = base - k tau), so -k share_k is
+            # what the share adds at weight 1.
+            base = cons.normal_forces(np.zeros((len(shares), 1)))[:, 0]
+            effects = (cons.normal_forces(shares) - base[:, None]).T.tolist()  # per level: per wheel, N
+            least = min(self.lexicographic(hold, floors, effects, weights))
+        self.least_wheel_load = least
 
     def floors(self, hold: list[float]) -> list[float]:
         """Per wheel, the least load (N) the references may leave it: the floor, or with max_load_swing its
