@@ -170,7 +170,10 @@ class WholeBodyController:
             for limit in self.limits:
                 limit.weigh(cons, cols, shares, weights)
             scale = weights[0]
-            tau = hold + (tau - hold) if min(weights) == 1.0 else hold + shares @ np.array(weights)
+            if min(weights) == max(weights):  # one weight for every level: the plain blend
+                tau = hold + scale * (tau - hold)
+            else:
+                tau = hold + shares @ np.array(weights)
         self.support_scale = scale
         return self._limit(tau, tuple(reports), scale)
 

@@ -414,6 +414,7 @@ class ControlCore:
                 off = math.sqrt(self._last_com_error.dot(self._last_com_error)) - s.lead_swing_free_m
                 swing = s.lead_load_swing + s.lead_swing_per_m * max(0.0, off)
             self.support.max_load_swing = swing
+            self.support.by_level = self._mode.guard_by_level
             out = self.controller.compute()
         else:
             out = self._hold_base(fb)

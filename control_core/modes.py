@@ -19,6 +19,11 @@ unloads.
 
 While the arm is shaped (no hand task yet, control_core.modifiers.arm_shaping), both modes run COM >
 posture > base with the base's heading strict.
+
+Where the full law would leave a wheel under its floor, the support guard (control_core.limits.support_guard)
+cuts the levels' shares from the lowest up in guide mode, so the COM keeps its correction; in goal mode it
+gives them one weight, since there the heading and the posture, below the hand, drive the base after the
+goal and cut first they would leave the heading unheld.
 """
 
 from __future__ import annotations
@@ -50,7 +55,8 @@ class Mode:
     pull is estimated and fed forward, the base drives toward it, the support guard limits the load swing);
     shaping, active: the levels in priority order; com_gains, hand_gains: the (kp, kv) factors on the operator's
     gains for the COM and this mode's hand task; base_heading_held: the base level runs the operator's heading
-    gains (else it only damps the heading, at the base damping)."""
+    gains (else it only damps the heading, at the base damping); guard_by_level: the support guard cuts the
+    levels' shares from the lowest up (control_core.limits.support_guard), else gives them one weight."""
 
     led_by_hand: bool
     shaping: tuple[Level, ...]
@@ -58,6 +64,7 @@ class Mode:
     com_gains: tuple[float, float]
     hand_gains: tuple[float, float]
     base_heading_held: bool
+    guard_by_level: bool
 
     def levels(self, shaping: bool) -> tuple[Level, ...]:
         """The levels while the arm is shaped, or once the law runs."""
@@ -77,6 +84,7 @@ def mode_table(settings: ModeSettings) -> dict[HandMode, Mode]:
             com_gains=settings.guide_com_gains,
             hand_gains=(1.0, 1.0),
             base_heading_held=True,
+            guard_by_level=True,
         ),
         HandMode.GOAL: Mode(
             led_by_hand=False,
@@ -85,5 +93,6 @@ def mode_table(settings: ModeSettings) -> dict[HandMode, Mode]:
             com_gains=(1.0, 1.0),
             hand_gains=settings.goal_hand_gains,
             base_heading_held=False,
+            guard_by_level=False,
         ),
     }

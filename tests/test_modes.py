@@ -19,7 +19,7 @@ def roles(levels):
 def test_guide_mode_ranks_a_strict_heading_above_the_posture():
     guide = MODES[HandMode.GUIDE]
     assert roles(guide.active) == ["com", "hand", "base", "posture"]
-    assert guide.active[2].holds_heading and guide.led_by_hand and guide.base_heading_held
+    assert guide.active[2].holds_heading and guide.led_by_hand and guide.base_heading_held and guide.guard_by_level
     assert guide.com_gains == TUNING.modes.guide_com_gains and guide.hand_gains == (1.0, 1.0)
 
 
@@ -27,6 +27,7 @@ def test_goal_mode_ranks_only_the_heading_above_the_posture_and_the_base_last():
     goal = MODES[HandMode.GOAL]
     assert roles(goal.active) == ["com", "hand", "heading", "posture", "base"]
     assert not any(level.holds_heading for level in goal.active) and not goal.led_by_hand
+    assert not goal.guard_by_level  # the levels below the hand drive the base after the goal: one weight
     assert goal.hand_gains == TUNING.modes.goal_hand_gains and goal.com_gains == (1.0, 1.0)
 
 

@@ -23,19 +23,14 @@ from workstation.scenarios import (
 
 pytestmark = pytest.mark.slow  # closed-loop scenario runs of several seconds
 
-# Led by the hand over this transition the controller meets the issue's balance bounds (COM <= 5 mm, every
-# wheel loaded throughout): measured COM error max 4.6 mm, rms 1.4 mm, every wheel >= 33.5 N, wheel slip rms
-# 0.002 m/s (with the single 1 Hz tilt rate of before control_core.tilt_rate: 4.6 mm, rms 1.9 mm, >= 20.6 N).
-# Earlier, with the heading held at 0.7 Hz (gains 20 / 9; it swung +-3 deg under the pull, and the grip's
-# lateral pull rocked the COM) this test failed: COM max 5.03 mm, and 16.4 deg of heading in goal mode below.
-# Earlier controllers: 9.6 mm, a wheel unloaded for 0.144 s, slip rms 0.025 m/s (0.081 m/s with the slipping
-# wheel taken as rolling and driven: the odometry's threshold set out of reach).
+# Led by the hand over this transition the controller meets the envelope's balance bounds at 0.35 m/s: COM
+# error <= 5 mm and every wheel loaded throughout; a wheel left spinning when it lands shows as slip.
 COM_BOUND_M = 0.005
 SLIP_BOUND_MPS = 0.03
-# Goal mode over the same transition, measured: the heading turned 2.4 deg at most (16.4 deg with the 0.7 Hz
-# heading; 35 deg with the heading left below the posture), COM max 8.0 mm, the odometry ended 0.46 cm off and
-# the hand 1.02 cm from its goal (the loop over the ramp's foot was chaotic before the stiffer heading, see
-# benchmarks/scenario_spread.py, hence the margins; tests/test_odometry.py checks the odometry's geometry exactly).
+# Goal mode over the same transition: the heading held (the hand reaches its goal by driving the base, not by
+# turning it), the COM within a looser bound than guided, the odometry and the hand near their truths. The
+# loop over the ramp's foot is chaotic (benchmarks/scenario_spread.py), hence the margins;
+# tests/test_odometry.py checks the odometry's geometry exactly.
 GOAL_COM_BOUND_M = 0.012
 HEADING_BOUND_DEG = 5.0
 ODOMETRY_BOUND_M = 0.025
@@ -96,9 +91,8 @@ def goal_transition_run():
 
 
 def test_goal_mode_holds_the_heading_and_reaches_the_goal_over_the_transition(goal_transition_run):
-    """The hand reaches a world goal by driving the base, not by turning it (the heading left to the levels below
-    the posture turned the robot 35 degrees by the ramp's foot and 95 over slope-goal), and the odometry carries the
-    base origin over the foot (taken as the contact level, it was 1.4 cm off the origin there)."""
+    """The hand reaches a world goal by driving the base, not by turning it (the heading ranks above the posture),
+    and the odometry carries the base origin over the foot (it integrates the contact level, not the origin)."""
     run = goal_transition_run
     a = run.rec.arrays()
     m = metrics(run, "slope-goal")

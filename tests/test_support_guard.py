@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
+from control_core.constraints import ConstrainedDynamics
+from control_core.dynamics import RobotDynamics
 from control_core.limits.support_guard import SupportGuard
 
 FLOOR = [30.0, 30.0, 30.0]
@@ -41,3 +44,29 @@ def test_the_swing_raises_a_loaded_wheels_floor_to_its_hold_load_less_the_swing(
     assert guard.floors([200.0, 60.0, 100.0]) == [30.0, 30.0, 30.0]
     guard.max_load_swing = 50.0
     assert guard.floors([200.0, 60.0, 100.0]) == [150.0, 30.0, 50.0]
+
+
+def test_one_weight_for_every_level_where_the_guard_does_not_go_by_level(controller_model):
+    """by_level False (goal mode): the weights all take the one weight that keeps every floor."""
+    cons = ConstrainedDynamics(RobotDynamics(controller_model))
+    cons.dyn.update(controller_model.neutral(), np.zeros(cons.dyn.nv))
+    cons.update()
+    hold = np.zeros(12)
+    pull = np.zeros(12)
+    pull[0:3] = 25.0  # the wheels' torques: large enough to take a wheel's load off in the model
+    cols = np.stack([hold + pull, hold, hold], axis=1)
+    shares = np.stack([0.5 * pull, 0.5 * pull], axis=1)
+    guard = SupportGuard(30.0)
+    forces = cons.normal_forces(cols)
+    if np.all(forces[:, 0] >= 30.0):
+        pull = -pull
+        cols = np.stack([hold + pull, hold, hold], axis=1)
+        shares = np.stack([0.5 * pull, 0.5 * pull], axis=1)
+        forces = cons.normal_forces(cols)
+    assert np.any(forces[:, 0] < 30.0), "the case binds"
+    guard.by_level = False
+    weights = [1.0, 1.0]
+    guard.weigh(cons, cols, shares, weights)
+    assert weights[0] == weights[1] < 1.0
+    blended = cons.normal_forces(hold + weights[0] * pull)
+    assert blended.min() == pytest.approx(30.0, abs=1e-6) and guard.least_wheel_load == pytest.approx(30.0, abs=1e-6)

@@ -1,4 +1,4 @@
-"""The support guard: every wheel stays pressed on the ground, the higher levels kept first.
+"""The support guard: every wheel stays pressed on the ground, the higher levels kept first (led by the hand).
 
 The model's wheel contacts are bilateral, so the law can ask the floor to pull a wheel down (hundreds of
 newtons on the front wheel when the COM goal jumps on a slope), and the real robot would tip. The guard
@@ -13,6 +13,11 @@ weights, allow. So the COM (the top level) keeps its correction as long as the f
 hand, the base and the posture give way first. Scaling all references by one weight instead holds the COM's
 correction back as much as the base's acceleration: led over a 12 degree ramp's foot at 0.6 m/s from
 1.8 m, or 15 degrees off its fall line, the COM then drifts off the support until the robot tips.
+
+In goal mode (by_level False) the guard gives every level one weight: there the levels below the hand, the
+heading and the posture, are what drive the base after a world goal, and cut first they leave the heading
+unheld whenever the COM takes the wheels' whole margin (led onto slope8 in goal mode the heading turned
+2.4-5.0 degrees, against 1.7 with one weight).
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ class SupportGuard(Limit):
     def __init__(self, min_normal_force: float) -> None:
         self.min_normal_force = min_normal_force
         self.max_load_swing: float | None = None
+        self.by_level = True  # False: one weight for every level's share, set by the core each tick
         self.least_wheel_load = math.inf
 
     def reset(self) -> None:
@@ -44,15 +50,19 @@ class SupportGuard(Limit):
         hold = [fh for _, fh, _ in forces]
         floors = self.floors(hold)
         # In floats, one pass: the 1 kHz path's common case is a law that keeps every floor.
-        least, binding = math.inf, False
+        least, shared = math.inf, 1.0  # shared: the one weight every level's share could take
         for (ff, fh, _), floor in zip(forces, floors, strict=True):
-            binding = binding or (ff < floor and fh > ff)
+            if ff < floor and fh > ff:
+                shared = min(shared, max(0.0, (fh - floor) / (fh - ff)))
             least = min(least, fh + 1.0 * (ff - fh))
         # Python's min passes NaN over; a non-finite prediction is no load at all (the tilt term fades out).
         if not math.isfinite(sum(forces[0] + forces[1] + forces[2])):
             self.least_wheel_load = -math.inf
             return
-        if binding:
+        if shared < 1.0 and not self.by_level:
+            weights[:] = [min(w, shared) for w in weights]
+            least = min(fh + shared * (ff - fh) for ff, fh, _ in forces)
+        elif shared < 1.0:
             # Each share's effect on the loads: normal_forces is affine (f = base - k tau), so -k share_k is
             # what the share adds at weight 1.
             base = cons.normal_forces(np.zeros((len(shares), 1)))[:, 0]
