@@ -19,11 +19,11 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from control_core.tuning import load_tuning
+from workstation.envelope import SHIFT_M
 from workstation.robot_link import LinkOptions
 from workstation.scenarios import metrics, slope_goal, slope_guide
 
 KEYS = ("com_error_max_m", "com_error_rms_m", "min_wheel_normal_force_n", "heading_change_max_deg")
-SHIFT_M = 1e-4
 
 
 def one_run(args: tuple[str, float, float, str | None]) -> dict:

@@ -320,8 +320,7 @@ class ControlCore:
             # arm holds it (the home offset would draw the arm off nominal and the base would creep
             # on the ramp). On the flat the hand rests at the home offset: short of it, the body's
             # equilibrium sits behind the support when the robot is led down the ramp.
-            near = math.sqrt(error @ error) < self.tuning.shaping.posture_shaped
-            rest = self.nominal_guide_offset if near else self._levelled(self.guide.coordinate(self.dyn))
+            rest = self.nominal_guide_offset if self.shaping.near else self._levelled(self.guide.coordinate(self.dyn))
             self._guide_rest = rest
         hand.set_goal(current)  # bumpless when it joins
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from control_core.errors import ConfigError
 from control_core.intent import HandMode
 from control_core.tuning import ModeSettings
 
@@ -46,7 +47,7 @@ class Level:
 
     def __post_init__(self) -> None:
         if self.role not in ROLES:
-            raise ValueError(f"level role {self.role!r}: expected one of {', '.join(ROLES)}")
+            raise ConfigError("level role", self.role, f"one of {', '.join(ROLES)}")
 
 
 @dataclass(frozen=True)

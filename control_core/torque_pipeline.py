@@ -41,7 +41,6 @@ class TorquePipeline:
         self.settings, self.dt = settings, dt
         self._wheel_limits = torque_limits[BASE]
         self.ramp = 0.0  # 0..1, the upper body's torque ramp
-        self.ramped = False  # the ramp is complete
         self.last_tau = np.zeros(N_ACTUATED)
         self._invalid_s = 0.0
         self._fade_from = np.zeros(N_ACTUATED)
@@ -51,7 +50,11 @@ class TorquePipeline:
     def advance_ramp(self, active: bool) -> None:
         """The ramp's step at the start of a tick: up while the whole-body law runs, back to zero when it stops."""
         self.ramp = min(self.ramp + self.dt / self.settings.ramp_s, 1.0) if active else 0.0
-        self.ramped = self.ramp >= 1.0
+
+    @property
+    def ramped(self) -> bool:
+        """The upper body's torque ramp is complete."""
+        return self.ramp >= 1.0
 
     def start_crossfade(self) -> None:
         """Blend from the last torque sent, over crossfade_s."""

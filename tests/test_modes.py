@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from control_core.errors import ConfigError
 from control_core.intent import HandMode
 from control_core.modes import Level, mode_table
 from control_core.tuning import load_tuning
@@ -41,5 +42,5 @@ def test_while_the_arm_is_shaped_there_is_no_hand_level_and_the_heading_is_stric
 
 
 def test_an_unknown_role_is_refused():
-    with pytest.raises(ValueError, match="'elbow'"):
+    with pytest.raises(ConfigError, match="'elbow'"):
         Level("elbow")

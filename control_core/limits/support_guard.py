@@ -65,8 +65,8 @@ class SupportGuard(Limit):
         elif shared < 1.0:
             # Each share's effect on the loads: normal_forces is affine (f = base - k tau), so -k share_k is
             # what the share adds at weight 1.
-            base = cons.normal_forces(np.zeros((len(shares), 1)))[:, 0]
-            effects = (cons.normal_forces(shares) - base[:, None]).T.tolist()  # per level: per wheel, N
+            loads = cons.normal_forces(np.column_stack((np.zeros(len(shares)), shares)))
+            effects = (loads[:, 1:] - loads[:, :1]).T.tolist()  # per level: per wheel, N
             least = min(self.lexicographic(hold, floors, effects, weights))
         self.least_wheel_load = least
 

@@ -24,6 +24,7 @@ class ArmShaping:
         self.settings, self.dt = settings, dt
         self.shaping = True  # the arm is being shaped (no hand task yet)
         self.shaping_s = 0.0  # time spent shaping
+        self.near = False  # at the last update: the posture within posture_shaped of the nominal
         self._glided_s = 0.0  # how long the posture goal has been at the nominal
 
     def restart(self) -> None:
@@ -36,9 +37,9 @@ class ArmShaping:
         s = self.settings
         self.shaping_s += self.dt
         self._glided_s = self._glided_s + self.dt if goal_at_nominal else 0.0
+        self.near = math.sqrt(error @ error) < s.posture_shaped
         shaped = self._glided_s > 0 and (
-            math.sqrt(error @ error) < s.posture_shaped
-            or (self._glided_s >= s.at_rest_after_s and math.sqrt(rate @ rate) < s.posture_at_rest)
+            self.near or (self._glided_s >= s.at_rest_after_s and math.sqrt(rate @ rate) < s.posture_at_rest)
         )
         if shaped or self.shaping_s >= s.max_s:
             self.shaping = False
