@@ -78,6 +78,7 @@ def test_a_bad_setting_exits_2_naming_the_value_and_its_range(tmp_path, capsys):
             ["envelope", "--quick", "--tuning", str(unknown)],
             "[parking] key = 'spring': expected one of speed",
         ),
+        (["envelope", "--match", "slope9"], "envelope --match 'slope9' names no case"),
         (["serve", "--tuning", str(tmp_path / "absent.toml")], "expected a readable TOML file"),
         (["bus-load", str(rate)], "topology.control_rate_hz = 0.0: expected 1..4000 Hz"),
         (["bus-load", str(latin)], f"{latin} = None: expected valid TOML"),

@@ -9,7 +9,19 @@ import pytest
 
 import models
 from control_core.intent import HandMode
-from workstation.envelope import DEFAULT_FRONT_M, Case, Row, grid, quick_grid, run_case, start_x, targets, worst_of
+from workstation.envelope import (
+    DEFAULT_FRONT_M,
+    Case,
+    Row,
+    grid,
+    matching,
+    quick_grid,
+    run_case,
+    start_x,
+    targets,
+    worst_of,
+)
+from workstation.errors import WorkstationError
 from workstation.operator import GuidePath
 
 
@@ -48,6 +60,19 @@ def test_the_grid_has_every_case_the_envelope_names_once():
     }
     assert [c.kind for c in cases].count("flat") == 1
     assert set(quick_grid()) <= set(cases)
+
+
+def test_match_picks_the_cases_whose_name_holds_any_text_in_grid_order():
+    cases = grid()
+    assert matching(cases, []) == cases
+    picked = matching(cases, ["FLAT LEAD", "slope12 goal 0.6"])
+    assert [c.name for c in picked] == [c.name for c in cases if "flat lead" in c.name or "slope12 goal 0.6" in c.name]
+    assert len(picked) == 1 + 3  # the flat lead, and slope12 goal at 0.6 m/s from three starts
+    assert matching(cases, ["pull ramp 60", "pull ramp 60 N at 90"]) == tuple(
+        c for c in cases if c.kind == "pull" and c.on_ramp and c.force_n == 60.0
+    )  # a case is listed once
+    with pytest.raises(WorkstationError, match="--match 'slope9' names no case"):
+        matching(cases, ["flat lead", "slope9"])
 
 
 def test_starts_put_the_front_wheel_where_the_case_says():

@@ -50,9 +50,9 @@ def _scenario(args: argparse.Namespace) -> int:
 
 
 def _envelope(args: argparse.Namespace) -> int:
-    from workstation.envelope import grid, quick_grid, run_envelope
+    from workstation.envelope import grid, matching, quick_grid, run_envelope
 
-    cases = quick_grid() if args.quick else grid()
+    cases = matching(quick_grid() if args.quick else grid(), args.match)
     rows = run_envelope(cases, args.out, tuning=load_tuning(args.tuning), starts=args.starts, jobs=args.jobs)
     return 1 if any(r.failed for r in rows) else 0
 
@@ -192,6 +192,10 @@ def build_parser() -> argparse.ArgumentParser:
         "envelope", help="run the controller's envelope grid headless and print a row a case against its targets"
     )
     envelope.add_argument("--quick", action="store_true", help="a few cases of each kind (a minute or two)")
+    envelope.add_argument(
+        "--match", action="append", default=[], metavar="TEXT",
+        help="only the cases whose name contains TEXT (case-insensitive; repeat for more), e.g. 'slope8 guide'",
+    )  # fmt: skip
     envelope.add_argument("--out", type=Path, help="write envelope.json into this folder")
     envelope.add_argument("--tuning", type=Path, help=TUNING_HELP)
     envelope.add_argument(

@@ -1,6 +1,7 @@
 """The controller's operating envelope: a grid of headless runs around the paper's one course.
 
-`workstation envelope [--quick] [--out DIR]` runs every case of `grid()` (or of `quick_grid()`),
+`workstation envelope [--quick] [--match TEXT] [--out DIR]` runs every case of `grid()` (or of `quick_grid()`,
+or those whose name contains a --match text),
 prints one row a case and a summary against the targets, and writes envelope.json. Each case
 runs headless through the CAN bridge in one process, as `workstation scenario` does (deterministic:
 a case gives the same row on any machine).
@@ -35,6 +36,7 @@ import numpy as np
 import models
 from control_core.intent import HandMode
 from control_core.tuning import Tuning, load_tuning
+from workstation.errors import WorkstationError
 from workstation.robot_link import BRIDGE
 from workstation.scenarios import (
     PERIOD_S,
@@ -106,6 +108,18 @@ def grid() -> tuple[Case, ...]:
     ]
     cases.append(Case("flat", "flat"))
     return tuple(cases)
+
+
+def matching(cases: tuple[Case, ...], texts: list[str]) -> tuple[Case, ...]:
+    """The cases whose name contains any of texts (case-insensitive), in grid order; every case for no texts.
+    A text that names no case is a WorkstationError: a typo would otherwise run nothing, or less than asked."""
+    if not texts:
+        return cases
+    names = [case.name.lower() for case in cases]
+    for text in texts:
+        if not any(text.lower() in name for name in names):
+            raise WorkstationError(f"envelope --match {text!r} names no case (e.g. {cases[0].name!r})")
+    return tuple(case for case, name in zip(cases, names, strict=True) if any(t.lower() in name for t in texts))
 
 
 def quick_grid() -> tuple[Case, ...]:
