@@ -166,7 +166,7 @@ class ControlCore:
         self.lead = LeadAdmittance(t.lead)
         self.tilt = TiltCompensation(t.tilt, dt)
         self.torque = TorquePipeline(t.torque, dt, cm.torque_limits)
-        self.support = SupportGuard(t.support.min_normal_force)
+        self.support = SupportGuard(t.support)
         self._guide_rest = self.nominal_guide_offset  # the guide goal with no operator goal
         self._led_target = LedTarget(t.goals, dt)
         self._fixed_glides = (
@@ -182,8 +182,8 @@ class ControlCore:
             posture_ke=t.modes.posture_ke,
             limits=[self.support],
         )
-        self._glide = 1.0 - math.exp(-dt / t.goals.gain_tau_s)  # first-order weight a tick, gains and goal rates
-        self.gains = GainGlide(self._glide)
+        # The first-order weight a tick of the gains' glide and of the hand goal's rate (gains.alpha).
+        self.gains = GainGlide(1.0 - math.exp(-dt / t.goals.gain_tau_s))
         self._stopped = False
         self._held_world_goal = np.zeros(3)
         self._intent = intent
@@ -301,7 +301,7 @@ class ControlCore:
         com_glide, posture_glide = self._fixed_glides
         com_glide.step(self.dt)
         # The operator's moving goal: its rate is fed forward.
-        hand.move_goal(glide_step(hand.goal, hand_target, speed, self.dt)[0], self.dt, self._glide)
+        hand.move_goal(glide_step(hand.goal, hand_target, speed, self.dt)[0], self.dt, self.gains.alpha)
         posture_glide.step(self.dt)
         self._glide_gains(intent)
 
@@ -407,13 +407,7 @@ class ControlCore:
         if not self._feedback_ok:
             out = self.controller.held()  # a malformed cycle: hold the last torque
         elif active:
-            swing = None
-            if self._mode.led_by_hand:
-                s = self.tuning.support
-                off = math.sqrt(self._last_com_error.dot(self._last_com_error)) - s.lead_swing_free_m
-                swing = s.lead_load_swing + s.lead_swing_per_m * max(0.0, off)
-            self.support.max_load_swing = swing
-            self.support.by_level = self._mode.guard_by_level
+            self.support.update(self._mode.led_by_hand, self._mode.guard_by_level, self._last_com_error)
             out = self.controller.compute()
         else:
             out = self._hold_base(fb)
@@ -424,10 +418,10 @@ class ControlCore:
     def _update_base(self, intent: Intent, active: bool) -> None:
         """The base level's goals: the lead's velocity goal, parking, and the hold where the law takes it over."""
         vx, vy, _ = self.dyn.base_velocity().tolist()
-        # The hand error of the previous tick: evaluating the task again here would repeat work the
-        # controller does anyway.
         self.base.goal_velocity, pulled = self.lead.update(self.hand_force.force, (vx, vy), self.base.gains.kv)
         engaged = active and intent.base_enabled
+        # The hand error of the previous tick: evaluating the task again here would repeat work the
+        # controller does anyway.
         if self.parking.update(math.hypot(vx, vy), self._last_hand_error, pulled, engaged):
             self._hold_base_here()
         if not (engaged and self.torque.ramped):

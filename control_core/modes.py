@@ -55,8 +55,7 @@ class Mode:
     """A hand mode's row. led_by_hand: the operator holds the hand (the hand goal is an offset from the base, the
     pull is estimated and fed forward, the base drives toward it, the support guard limits the load swing);
     shaping, active: the levels in priority order; com_gains, hand_gains: the (kp, kv) factors on the operator's
-    gains for the COM and this mode's hand task; base_heading_held: the base level runs the operator's heading
-    gains (else it only damps the heading, at the base damping); guard_by_level: the support guard cuts the
+    gains for the COM and this mode's hand task; guard_by_level: the support guard cuts the
     levels' shares from the lowest up (control_core.limits.support_guard), else gives them one weight."""
 
     led_by_hand: bool
@@ -64,8 +63,12 @@ class Mode:
     active: tuple[Level, ...]
     com_gains: tuple[float, float]
     hand_gains: tuple[float, float]
-    base_heading_held: bool
     guard_by_level: bool
+
+    @property
+    def base_heading_held(self) -> bool:
+        """The base level of the active row holds the heading (runs the operator's heading gains)."""
+        return any(level.holds_heading for level in self.active if level.role == "base")
 
     def levels(self, shaping: bool) -> tuple[Level, ...]:
         """The levels while the arm is shaped, or once the law runs."""
@@ -84,7 +87,6 @@ def mode_table(settings: ModeSettings) -> dict[HandMode, Mode]:
             active=(Level("com"), Level("hand"), Level("base", holds_heading=True), Level("posture")),
             com_gains=settings.guide_com_gains,
             hand_gains=(1.0, 1.0),
-            base_heading_held=True,
             guard_by_level=True,
         ),
         HandMode.GOAL: Mode(
@@ -93,7 +95,6 @@ def mode_table(settings: ModeSettings) -> dict[HandMode, Mode]:
             active=(Level("com"), Level("hand"), Level("heading"), Level("posture"), Level("base")),
             com_gains=(1.0, 1.0),
             hand_gains=settings.goal_hand_gains,
-            base_heading_held=False,
             guard_by_level=False,
         ),
     }

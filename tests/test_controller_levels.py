@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 import pytest
 
 from control_core.limits.support_guard import SupportGuard
 from control_core.tasks import BaseTask, Gains
+from control_core.tuning import load_tuning
 from tests.control_fixtures import Stack, bent_state
 
 
@@ -24,7 +27,7 @@ def test_support_guard_keeps_every_wheel_loaded(controller_model):
     s.set_state(on_slope(controller_model), np.zeros(12))
     full = s.ctrl.compute()
     assert s.ctrl.normal_forces(full.tau_unsaturated).min() < -100.0  # what a bilateral model allows
-    guard = SupportGuard(30.0)
+    guard = SupportGuard(dataclasses.replace(load_tuning().support, min_normal_force=30.0))
     s.ctrl.limits = [guard]
     guarded = s.ctrl.compute()
     forces = s.ctrl.normal_forces(guarded.tau_unsaturated)
@@ -48,7 +51,7 @@ def test_load_swing_limit_bounds_what_the_references_take_off_a_wheel(controller
     s = Stack(controller_model)
     s.set_state(on_slope(controller_model), np.zeros(12))
     full = s.ctrl.compute().tau_unsaturated
-    guard = SupportGuard(-1e9)  # the swing limit alone
+    guard = SupportGuard(dataclasses.replace(load_tuning().support, min_normal_force=-1e9))  # the swing limit alone
     guard.max_load_swing = 20.0
     s.ctrl.limits = [guard]
     guarded = s.ctrl.compute()

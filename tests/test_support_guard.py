@@ -2,14 +2,35 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from control_core.constraints import ConstrainedDynamics
 from control_core.dynamics import RobotDynamics
 from control_core.limits.support_guard import SupportGuard
+from control_core.tuning import load_tuning
 
 FLOOR = [30.0, 30.0, 30.0]
+SETTINGS = load_tuning().support
+
+
+def guard_at(min_normal_force: float) -> SupportGuard:
+    return SupportGuard(dataclasses.replace(SETTINGS, min_normal_force=min_normal_force))
+
+
+def test_led_by_hand_the_swing_limit_grows_with_the_com_error_beyond_its_free_band():
+    guard = guard_at(30.0)
+    s = SETTINGS
+    guard.update(led_by_hand=True, by_level=True, com_error=np.array([s.lead_swing_free_m * 0.6, 0.0]))
+    assert guard.max_load_swing == s.lead_load_swing and guard.by_level
+    beyond = 0.002
+    guard.update(True, False, np.array([0.0, -(s.lead_swing_free_m + beyond)]))
+    assert guard.max_load_swing == pytest.approx(s.lead_load_swing + s.lead_swing_per_m * beyond)
+    assert not guard.by_level
+    guard.update(led_by_hand=False, by_level=False, com_error=np.array([0.05, 0.0]))
+    assert guard.max_load_swing is None  # in goal mode the floor alone
 
 
 def test_the_top_level_keeps_its_share_while_the_floor_allows_and_the_lower_ones_give_way():
@@ -40,7 +61,7 @@ def test_weights_lowered_by_an_earlier_limit_stay_lowered():
 
 
 def test_the_swing_raises_a_loaded_wheels_floor_to_its_hold_load_less_the_swing():
-    guard = SupportGuard(30.0)
+    guard = guard_at(30.0)
     assert guard.floors([200.0, 60.0, 100.0]) == [30.0, 30.0, 30.0]
     guard.max_load_swing = 50.0
     assert guard.floors([200.0, 60.0, 100.0]) == [150.0, 30.0, 50.0]
@@ -56,7 +77,7 @@ def test_one_weight_for_every_level_where_the_guard_does_not_go_by_level(control
     pull[0:3] = 25.0  # the wheels' torques: large enough to take a wheel's load off in the model
     cols = np.stack([hold + pull, hold, hold], axis=1)
     shares = np.stack([0.5 * pull, 0.5 * pull], axis=1)
-    guard = SupportGuard(30.0)
+    guard = guard_at(30.0)
     forces = cons.normal_forces(cols)
     if np.all(forces[:, 0] >= 30.0):
         pull = -pull

@@ -146,7 +146,7 @@ def _serve(args: argparse.Namespace) -> int:
         link=args.link,
         out=args.out,
         realtime=not args.no_realtime,
-        tuning=args.tuning,
+        tuning=load_tuning(args.tuning),
     )
     return serve(options)
 

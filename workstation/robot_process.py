@@ -31,7 +31,7 @@ from typing import Any
 
 from control_core.errors import ControlError
 from control_core.loop import REALTIME_PRIORITY, request_fifo
-from control_core.tuning import load_tuning
+from control_core.tuning import Tuning
 from hw_bridge.errors import BridgeError
 from models.errors import ModelError
 from workstation.errors import WorkstationError
@@ -79,7 +79,7 @@ class RobotOptions:
     link: str = "direct"
     out: Path = Path("out")
     realtime: bool = True
-    tuning: Path | None = None  # the control core's settings over control_core/controller.toml's
+    tuning: Tuning | None = None  # the control core's settings (None: the packaged ones), pickled to the process
 
 
 @dataclass(frozen=True)
@@ -113,8 +113,9 @@ def robot_main(conn: Connection, status_name: str, nq: int, options: RobotOption
             # few hundred microseconds through. Asked for before the Session exists, so every thread it
             # starts inherits it (Linux threads inherit their creator's policy); the loop asks for its own.
             log.info("the robot process's other threads: %s", request_fifo(priority - 1))
-        tuning = load_tuning(options.tuning)
-        session = Session(options.scene, options.link, status=box, priority=priority, out=options.out, tuning=tuning)
+        session = Session(
+            options.scene, options.link, status=box, priority=priority, out=options.out, tuning=options.tuning
+        )
         session.add_after_tick(_stop_on_count(session, stops))
         session.start()
         conn.send(Reply(True, session.info()))

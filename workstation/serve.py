@@ -18,7 +18,7 @@ from pathlib import Path
 import mujoco
 
 import models
-from control_core.tuning import load_tuning
+from control_core.tuning import Tuning
 from workstation.errors import WorkstationError
 from workstation.robot_process import RobotOptions, RobotProcess
 
@@ -38,7 +38,7 @@ class ServeOptions:
     link: str = "direct"
     out: Path = Path("out")
     realtime: bool = True
-    tuning: Path | None = None  # the control core's settings over control_core/controller.toml's
+    tuning: Tuning | None = None  # the control core's settings (None: the packaged ones)
 
     def __post_init__(self) -> None:
         if self.host not in LOOPBACK and not self.token:
@@ -49,7 +49,6 @@ class ServeOptions:
             raise WorkstationError(f"--port {self.port}: expected 1..65535")
         if self.scene not in models.SCENE_NAMES:
             raise WorkstationError(f"--scene {self.scene}: expected one of {', '.join(models.SCENE_NAMES)}")
-        load_tuning(self.tuning)  # a bad file is refused here, before any process starts (a ConfigError)
 
 
 def serve(options: ServeOptions, ready: threading.Event | None = None, stop: threading.Event | None = None) -> int:
@@ -67,7 +66,7 @@ def serve(options: ServeOptions, ready: threading.Event | None = None, stop: thr
     server = ui = None
     try:
         server = viser.ViserServer(host=options.host, port=options.port, verbose=False)
-        ui = OperatorUI(robot, server, options.scene, options.token, load_tuning(options.tuning))
+        ui = OperatorUI(robot, server, options.scene, options.token, options.tuning)
         url = f"http://{options.host}:{server.get_port()}"
         info = robot.first_info
         print(f"workstation: serving Dreamer on {url} (link {info.link}, scene {info.scene}); Ctrl-C stops", flush=True)

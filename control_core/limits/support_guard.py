@@ -16,8 +16,7 @@ correction back as much as the base's acceleration: led over a 12 degree ramp's 
 
 In goal mode (by_level False) the guard gives every level one weight: there the levels below the hand, the
 heading and the posture, are what drive the base after a world goal, and cut first they leave the heading
-unheld whenever the COM takes the wheels' whole margin (led onto slope8 in goal mode the heading turned
-2.4-5.0 degrees, against 1.7 with one weight).
+unheld whenever the COM takes the wheels' whole margin.
 """
 
 from __future__ import annotations
@@ -28,17 +27,30 @@ import numpy as np
 
 from control_core.constraints import ConstrainedDynamics
 from control_core.limits import Limit
+from control_core.tuning import SupportSettings
 
 
 class SupportGuard(Limit):
-    """min_normal_force (N); max_load_swing (N) or None, set by the core each tick; least_wheel_load (N): the
-    smallest wheel load the model predicts under the last tick's weighted torque (-inf for a non-finite one)."""
+    """settings: [support]; max_load_swing (N) or None and by_level, this tick's (update); least_wheel_load (N):
+    the smallest wheel load the model predicts under the last tick's weighted torque (-inf for a non-finite one)."""
 
-    def __init__(self, min_normal_force: float) -> None:
-        self.min_normal_force = min_normal_force
+    def __init__(self, settings: SupportSettings) -> None:
+        self.settings = settings
+        self.min_normal_force = settings.min_normal_force
         self.max_load_swing: float | None = None
-        self.by_level = True  # False: one weight for every level's share, set by the core each tick
+        self.by_level = True  # False: one weight for every level's share
         self.least_wheel_load = math.inf
+
+    def update(self, led_by_hand: bool, by_level: bool, com_error: np.ndarray) -> None:
+        """This tick's mode: led by the hand, the references take at most lead_load_swing off a wheel's hold
+        load, and lead_swing_per_m more per metre the COM error (2,) m (the last tick's) is beyond
+        lead_swing_free_m; else no swing limit. by_level: the mode's guard_by_level."""
+        s = self.settings
+        self.by_level = by_level
+        self.max_load_swing = None
+        if led_by_hand:
+            off = math.sqrt(com_error.dot(com_error)) - s.lead_swing_free_m
+            self.max_load_swing = s.lead_load_swing + s.lead_swing_per_m * max(0.0, off)
 
     def reset(self) -> None:
         """Forget the last tick's least load."""
