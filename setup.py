@@ -22,8 +22,9 @@ def cmeel_include(dist: str) -> str:
     return str(distribution(dist).locate_file("cmeel.prefix/include"))
 
 
-# -g0: no debug information (Python's own CFLAGS ask for -g, and Pinocchio's templates make that 100 MB).
-# Pybind11Extension adds the C++ standard (cxx_std) and -fvisibility=hidden.
+# -g0: no debug information (Python's own CFLAGS ask for -g, and Pinocchio's templates make that 100 MB);
+# Pybind11Extension adds -g0 too, but not where CFLAGS carry -g, so it is asked for here whatever the
+# environment. Pybind11Extension also adds the C++ standard (cxx_std) and -fvisibility=hidden.
 FLAGS = ["-O3", "-g0", "-DNDEBUG"]
 # Pinocchio's joint variant needs boost's MPL and fusion limits raised (what its CMake target exports).
 PINOCCHIO_DEFINES = [

@@ -36,6 +36,15 @@ template <typename... Args>
   throw py::error_already_set();
 }
 
+// The most actuated coordinates (the torque space) a kernel takes: its temporaries have this fixed
+// capacity, so a tick allocates nothing (control_core.reference.MAX_N is the numpy kernels' copy).
+constexpr int kMaxN = 16;
+
+// A ConfigError unless 1 <= n <= kMaxN.
+inline void check_actuated(const char* name, int n) {
+  if (n < 1 || n > kMaxN) raise("ConfigError", name, n, "1.." + std::to_string(kMaxN));
+}
+
 // "(rows, cols)", "(rows,)" for a column; a negative size reads "any".
 inline std::string shape_text(Index rows, Index cols) {
   const auto size = [](Index n) { return n < 0 ? std::string("any") : std::to_string(n); };

@@ -46,13 +46,15 @@ using control_core::RowMapMut;
 using control_core::shaped;
 using control_core::VecIn;
 using control_core::RowMatrix;
-constexpr int kMaxN = 16;  // the actuated coordinates: fixed-capacity temporaries, no allocation a tick
+using control_core::check_actuated;
+using control_core::kMaxN;
 using Small = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxN, kMaxN>;
+using SmallVector = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxN, 1>;
 
 class Reduction {
  public:
   Reduction(int nv, int n) : nv(nv), n(n) {
-    if (n < 1 || n > kMaxN) raise("ConfigError", "n", n, "1.." + std::to_string(kMaxN));
+    check_actuated("n", n);
     if (nv < n) raise("ConfigError", "nv", nv, "at least n (" + std::to_string(n) + ")");
     mass_unbar = block.add("mass_unbar", nv, n);  // A G
     reduced_mass = block.add("reduced_mass", n, n);  // M_r = G^T A G
@@ -108,9 +110,12 @@ class Reduction {
     external = shaped(*force, "force", nv, 1);
     has_external = true;
     auto external_acceleration_out = view(external_acceleration, n, 1);
-    external_acceleration_out.noalias() = view(phi, n, n) * (unbar.transpose() * external);
+    SmallVector reduced_external(n);  // G^T f, on the stack like every temporary here
+    reduced_external.noalias() = unbar.transpose() * external;
+    external_acceleration_out.noalias() = view(phi, n, n) * reduced_external;
     auto columns = view(bias_columns, n, 3);
-    columns.leftCols(2) = (view(bias_acceleration, n, 1) - external_acceleration_out).replicate(1, 2);
+    columns.col(0) = view(bias_acceleration, n, 1) - external_acceleration_out;
+    columns.col(1) = columns.col(0);
   }
 
   // f = base - k tau with base = R (b + g) - R A G (w - phi* G^T f) - R f and k = R_act - R A G phi*,
@@ -150,14 +155,13 @@ class Reduction {
 // F = (J* phi* J*^T)^-1 J* phi* r; low-passes it (weight a tick) and clips it at +-max_force per axis, then
 // keeps this tick's terms for the next. A singular hand metric or anything not finite keeps the last
 // estimate. Compiled whole: through numpy, its copies, product and filter cost about 6 % of the control step.
-using SmallVector = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxN, 1>;
 using PointRows = Eigen::Matrix<double, 3, Eigen::Dynamic, Eigen::RowMajor, 3, kMaxN>;
 
 class HandResidual {
  public:
   HandResidual(int n, double dt, double weight, double max_force)
       : n(n), dt(dt), weight(weight), max_force(max_force) {
-    if (n < 1 || n > kMaxN) raise("ConfigError", "n", n, "1.." + std::to_string(kMaxN));
+    check_actuated("n", n);
     if (!(dt > 0.0 && std::isfinite(dt))) raise("ConfigError", "dt", dt, "a finite period > 0 s");
     if (!(weight > 0.0 && weight <= 1.0)) raise("ConfigError", "weight", weight, "a number in (0, 1]");
     if (!(max_force > 0.0 && std::isfinite(max_force))) {
@@ -176,8 +180,10 @@ class HandResidual {
     const VecIn& tau = shaped(*tau_arg, "tau", n, 1);
     auto out = control_core::output(out_obj, "out", 3, 1);
     if (has_previous) {
+      SmallVector rate_change(n);
+      rate_change = (qdot - qdot_before) / dt;
       SmallVector residual(n);
-      residual.noalias() = mass * ((qdot - qdot_before) / dt);
+      residual.noalias() = mass * rate_change;
       residual += bias - tau;
       PointRows j_phi(3, n);
       j_phi.noalias() = jstar * w.view(w.phi, n, n);

@@ -86,12 +86,16 @@ pin::SE3 placement_of(const double* r) {
 // row for one Pinocchio cannot take.
 void build_model(Impl& w, const In& joints, const In& frames, const VecIn& gravity, const VecIn& armature) {
   pin::Model& m = w.model;
+  // A parent index names a joint already added: a whole number in 0..njoints - 1.
+  const auto is_joint = [&m](double x) {
+    return x >= 0 && x <= static_cast<double>(m.njoints - 1) && x == std::floor(x);
+  };
   for (Index i = 0; i < joints.rows(); ++i) {
     const double* row = joints.data() + i * joints.outerStride();
     const int kind = static_cast<int>(row[0]);
     const double parent = row[1];
     const std::string where = "joint row " + std::to_string(i);
-    if (!(parent >= 0 && parent <= static_cast<double>(m.njoints - 1) && parent == std::floor(parent))) {
+    if (!is_joint(parent)) {
       raise("ConfigError", where + " parent", parent, "a joint before it (0.." + std::to_string(m.njoints - 1) + ")");
     }
     const pin::SE3 placement = placement_of(row + 2);
@@ -122,7 +126,7 @@ void build_model(Impl& w, const In& joints, const In& frames, const VecIn& gravi
   }
   for (Index k = 0; k < frames.rows(); ++k) {
     const double* row = frames.data() + k * frames.outerStride();
-    if (!(row[0] >= 0 && row[0] <= static_cast<double>(m.njoints - 1) && row[0] == std::floor(row[0]))) {
+    if (!is_joint(row[0])) {
       raise("ConfigError", "frame row " + std::to_string(k) + " parent joint", row[0],
             "a joint (0.." + std::to_string(m.njoints - 1) + ")");
     }
@@ -343,8 +347,9 @@ class Workspace {
     try {
       build_model(w, *joints, *frames, *gravity, *armature);
       w.data = std::make_unique<pin::Data>(w.model);
+    } catch (const py::error_already_set&) {
+      throw;  // our own ConfigError, raised above
     } catch (const std::exception& e) {
-      if (dynamic_cast<const py::error_already_set*>(&e) != nullptr) throw;
       raise("ConfigError", "Workspace model", std::string(e.what()), "a model Pinocchio accepts");
     }
     w.q = pin::neutral(w.model);

@@ -42,15 +42,13 @@
 // size are compile-time sizes (one instantiation per level size, 1..12); any other n_act runs one
 // instantiation of dynamic sizes with fixed capacities (still no allocation). The fixed one is what the
 // controller runs because it is faster: the dynamic one at n_act = 12 makes the control step 1-2 us
-// slower (benchmarks/control_step.py, four interleaved passes each: medians 77.0-78.7 us against
-// 78.1-80.7, hot step 73.9-76.3 us against 76.0-77.5).
+// slower (benchmarks/control_step.py, interleaved).
 
 #include "_binding.hpp"
 
 #include <Eigen/Dense>
 #include <algorithm>
 #include <array>
-#include <cmath>
 #include <limits>
 #include <memory>
 #include <optional>
@@ -66,12 +64,12 @@ using control_core::VecIn;
 using control_core::Vector;
 using control_core::Index;
 using control_core::raise;
-using control_core::RowMap;
 using control_core::RowMapMut;
 using control_core::shaped;
 
 constexpr int kDreamerN = 12;  // Dreamer's actuated joints: the torque space of the fixed-size instantiation
-constexpr int kMaxN = 16;      // the largest torque space (and level) of the dynamic-size one
+using control_core::check_actuated;
+using control_core::kMaxN;  // the largest torque space (and level) of the dynamic-size one
 constexpr int kMaxRows = 32;
 constexpr int kMaxVelocities = 32;  // nv
 constexpr int kMaxLevelCols = 8;    // levels whose shares of the torque solve() gives apart (level_cols_out)
@@ -148,7 +146,6 @@ class LoopOf final : public Loop {
              const VecIn& v, const In& phi, const In& columns, double* xdot) override {
     xdot_.head(rows).noalias() = jac.topRows(rows) * v;
     Eigen::Map<Eigen::VectorXd>(xdot, rows) = xdot_.head(rows);
-    rows_ = rows;
     j_.noalias() = jac.topRows(rows) * unbar;
     phi_ = phi;
     biases_.noalias() = j_ * columns;
@@ -291,7 +288,7 @@ class LoopOf final : public Loop {
   int n_;
   double rank_rtol_;  // eigenvalues below this fraction of the largest are zero (control_core.linalg.RANK_RTOL)
   double phi_enter_;  // a direction enters Phi at phi_enter t s_max (control_core.linalg.PHI_ENTER)
-  int rows_ = 0, row_ = 0;  // stacked task rows, and the first row of the current level
+  int row_ = 0;  // the first row of the current level
   bool has_null_ = false;   // false above the first level: N*_prec = I
   Stacked<N, MaxN> j_, j_phi_;
   Stacked<3> biases_;
@@ -309,7 +306,7 @@ class LoopOf final : public Loop {
 class Hierarchy {
  public:
   Hierarchy(int n_act, double rank_rtol, double phi_enter) : n_(n_act) {
-    if (n_act < 1 || n_act > kMaxN) raise("ConfigError", "n_act", n_act, "1.." + std::to_string(kMaxN));
+    check_actuated("n_act", n_act);
     if (!(rank_rtol >= 0.0 && rank_rtol < 1.0)) raise("ConfigError", "rank_rtol", rank_rtol, "a number in [0, 1)");
     if (!(phi_enter >= 1.0 && phi_enter < 1e3)) raise("ConfigError", "phi_enter", phi_enter, "a number in [1, 1000)");
     if (n_act == kDreamerN) {

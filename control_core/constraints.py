@@ -39,15 +39,17 @@ coordinates: G has zero wheel columns and phi* zero wheel rows and columns
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
-from control_core import _constraints
 from control_core.dynamics import RobotDynamics
 from control_core.kernels import kernels
 from control_core.linalg import cross_rows, psd_pinv, spd_inverse
+
+if TYPE_CHECKING:
+    from control_core import _constraints, reference
 
 
 class Projections(NamedTuple):
@@ -141,7 +143,7 @@ class ConstrainedDynamics:
         return self.dyn.base_rotation()[:, 2]
 
     @property
-    def reduction(self) -> _constraints.Reduction:
+    def reduction(self) -> _constraints.Reduction | reference.Reduction:
         """The reduction kernel holding this tick's terms, for the kernels that read them
         (control_core.hand_force's); Python reads them through this object's attributes."""
         return self._reduction

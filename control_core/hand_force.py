@@ -22,12 +22,9 @@ controller: the base level still lets it move the robot).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from control_core.constraints import ConstrainedDynamics
-from control_core.errors import ConfigError
 from control_core.kernels import kernels
 from control_core.low_pass import low_pass_weight
 
@@ -40,8 +37,6 @@ class HandForceObserver:
     the control step (benchmarks/control_step.py's feedback, interleaved A/B)."""
 
     def __init__(self, constraints: ConstrainedDynamics, dt: float, cutoff_hz: float = 5.0, max_force: float = 150.0):
-        if not (math.isfinite(max_force) and max_force > 0.0):
-            raise ConfigError("hand force max_force", max_force, "a force > 0 N")
         self.cons = constraints
         self._kernel = kernels().HandResidual(
             constraints.n_act, dt, low_pass_weight(cutoff_hz, dt, "hand force cutoff_hz"), max_force

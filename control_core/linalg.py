@@ -61,7 +61,13 @@ def _identity(n: int) -> np.ndarray:
 
 
 def psd_pinv(
-    a: np.ndarray, threshold: float = 0.0, scale: float = 0.0, with_projector: bool = False, keep: int | None = None
+    a: np.ndarray,
+    threshold: float = 0.0,
+    scale: float = 0.0,
+    with_projector: bool = False,
+    keep: int | None = None,
+    rank_rtol: float = RANK_RTOL,
+    phi_enter: float = PHI_ENTER,
 ) -> tuple[np.ndarray, int] | tuple[np.ndarray, int, np.ndarray]:
     """Damped pseudo-inverse of a symmetric PSD matrix and its numerical rank (and, with_projector, the
     orthogonal projector onto the directions it inverts exactly: those at or above t s_max).
@@ -74,13 +80,14 @@ def psd_pinv(
     has only round-off eigenvalues, which must count as zero however they compare
     with each other.
     keep: the self-motion law's Phi instead, given the rank of the last tick's (0 for none): the largest
-    directions at or above PHI_ENTER t s_max, and of the last rank as many as are still at or above t s_max.
+    directions at or above phi_enter t s_max, and of the last rank as many as are still at or above t s_max.
+    rank_rtol: eigenvalues up to rank_rtol max(s_max, scale) count as zero.
     """
     decomposition = eigenpy.SelfAdjointEigenSolver(a)  # reads the lower triangle
     values = decomposition.eigenvalues().tolist()  # at most 12 of them: plain floats beat numpy calls here
     vecs = decomposition.eigenvectors()
     s_max = max(values[-1], 1e-300)
-    cut = RANK_RTOL * max(s_max, scale)
+    cut = rank_rtol * max(s_max, scale)
     # s^2 + lam^2 = max(s^2, (t s_max)^2): one maximum instead of the damping term.
     floor = max((threshold * s_max) ** 2, 1e-300)
     rank = exact = entered = 0
@@ -90,7 +97,7 @@ def psd_pinv(
             s_inv[i] = x / max(x * x, floor)
             rank += 1
             exact += x * x >= floor
-            entered += x * x >= PHI_ENTER * PHI_ENTER * floor
+            entered += x * x >= phi_enter * phi_enter * floor
     inverse = (vecs * s_inv) @ vecs.T
     if keep is not None:
         exact = max(entered, min(keep, exact))

@@ -32,7 +32,7 @@ from control_core._dynamics import (
     TASK_HEADING,
 )
 from control_core.errors import ConfigError, ShapeError
-from control_core.linalg import psd_pinv
+from control_core.linalg import psd_pinv, spd_inverse, spd_solve
 
 MAX_N = 16  # the largest torque space, as compiled
 MAX_ROWS = 32  # stacked task rows
@@ -127,7 +127,6 @@ class Hierarchy:
             raise ConfigError("rank_rtol", rank_rtol, "a number in [0, 1)")
         if not 1.0 <= phi_enter < 1e3:
             raise ConfigError("phi_enter", phi_enter, "a number in [1, 1000)")
-        # psd_pinv's thresholds are control_core.linalg's: the reference runs the controller's values.
         self.n, self.rank_rtol, self.phi_enter = n_act, rank_rtol, phi_enter
         self._rows = 0
         self._prev: tuple[np.ndarray, int] | None = None  # the self-motion level's last Phi and its rank
@@ -239,7 +238,9 @@ class Hierarchy:
             scale = self._sizes[rows].sum()
             if np.isfinite(metric).all():
                 keep = None if k != sm_level else (self._prev[1] if self._prev is not None else 0)
-                lam, rank, proj = psd_pinv(metric, threshold, scale, with_projector=True, keep=keep)
+                lam, rank, proj = psd_pinv(
+                    metric, threshold, scale, True, keep, rank_rtol=self.rank_rtol, phi_enter=self.phi_enter
+                )
             else:  # NaN out: the controller's guard holds the last torque
                 lam, rank, proj = np.full((dim, dim), np.nan), 0, np.full((dim, dim), np.nan)
             if k == sm_level:
@@ -308,15 +309,10 @@ class Reduction(_Views):
         block = out["reduced_mass"][np.ix_(moving, moving)]
         phi = out["phi"]
         phi[:] = 0.0
-        try:
-            factor = np.linalg.cholesky(block) if np.isfinite(block).all() else None
-        except np.linalg.LinAlgError:
-            factor = None
-        if factor is None:
-            phi[:] = np.nan
+        if np.isfinite(block).all():
+            phi[np.ix_(moving, moving)] = spd_inverse(block)  # NaN where M_r is not positive definite
         else:
-            inverse = np.linalg.inv(block)
-            phi[np.ix_(moving, moving)] = 0.5 * (inverse + inverse.T)
+            phi[:] = np.nan
         out["reduced_bias"][:] = self.unbar.T @ self.bias
         out["bias_acceleration"][:] = phi @ out["reduced_bias"]
         out["external_acceleration"][:] = 0.0
@@ -380,12 +376,8 @@ class HandResidual:
             residual = mass @ ((qdot - qdot_before) / self.dt) + (bias - tau)
             j_phi = jstar @ views["phi"]
             metric = j_phi @ jstar.T
-            try:
-                np.linalg.cholesky(metric)  # the compiled kernel's LLT: positive definite, or the estimate is kept
-                raw = np.linalg.solve(metric, j_phi @ residual)
-            except np.linalg.LinAlgError:
-                raw = None
-            if raw is not None and np.isfinite(raw).all():
+            raw = spd_solve(metric, j_phi @ residual)  # NaN unless positive definite: the estimate is kept
+            if np.isfinite(raw).all():
                 filtered = self.force + self.weight * (raw - self.force)
                 self.force = np.minimum(np.maximum(filtered, -self.max_force), self.max_force)
         jstar = jacobian @ reduction.unbar

@@ -317,3 +317,25 @@ def test_the_self_motion_levels_phi_leaves_the_damped_directions_out_with_hyster
     in_band_fresh, above, in_band_kept, below = phi_ranks
     assert above == in_band_kept == in_band_fresh + 1
     assert below == in_band_fresh
+
+
+@pytest.mark.parametrize(("phi_enter", "enters"), [(PHI_ENTER, True), (3.0, False)])
+def test_both_kernels_take_a_direction_into_phi_at_their_own_phi_enter(phi_enter, enters):
+    """A direction 2.5 times the self-motion level's threshold enters Phi fresh at phi_enter 2, not at 3: the
+    numpy reference runs the settings it is built with, as the compiled kernel does."""
+    rng = np.random.default_rng(5)
+    stack = random_stack(rng, [2, 3, 9])
+    probe = reference.Hierarchy(N, RANK_RTOL, PHI_ENTER)
+    loop(None, stack, [(2, 0.0, np.zeros(2), False), (3, 0.0, np.zeros(3), False), (9, 0.0, np.zeros(9), False)], probe)
+    values = np.linalg.eigvalsh(probe.metrics[2])
+    r = values[-4] / values[-1]
+    error, gains = rng.normal(size=9), PostureGains(20.0, 9.0, 5.0)
+    ranks = {}
+    for kind in (Hierarchy, reference.Hierarchy):
+        h = kind(N, 1e-6, phi_enter)
+        h.start(*stack, np.empty(14))
+        projs = [np.empty((d, d)) for d in (2, 3, 9)]
+        levels = [(2, 0.0, False), (3, 0.0, False), (9, r / 2.5, False)]
+        h.solve(levels, np.zeros(14), np.empty((N, 3)), (2, error, gains.kp, gains.kv, gains.ke, 1e-3), projs)
+        ranks[kind] = round(np.trace(projs[2]))
+    assert ranks[Hierarchy] == ranks[reference.Hierarchy] == 3 + enters  # the three above r, and the probe's
