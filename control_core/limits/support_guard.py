@@ -66,7 +66,7 @@ class SupportGuard(Limit):
         for (ff, fh, _), floor in zip(forces, floors, strict=True):
             if ff < floor and fh > ff:
                 shared = min(shared, max(0.0, (fh - floor) / (fh - ff)))
-            least = min(least, fh + 1.0 * (ff - fh))
+            least = min(least, fh + 1.0 * (ff - fh))  # the load at weight 1, in the weighted loads' arithmetic
         # Python's min passes NaN over; a non-finite prediction is no load at all (the tilt term fades out).
         if not math.isfinite(sum(forces[0] + forces[1] + forces[2])):
             self.least_wheel_load = -math.inf
