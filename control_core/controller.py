@@ -170,9 +170,11 @@ class WholeBodyController:
             for limit in self.limits:
                 limit.weigh(cons, cols, shares, weights)
             scale = weights[0]
-            if min(weights) == max(weights):  # one weight for every level: the plain blend
+            lowest = min(weights)
+            # Every weight 1, the common tick: the law's torque as the levels gave it.
+            if lowest == max(weights) < 1.0:  # one weight for every level: the plain blend
                 tau = hold + scale * (tau - hold)
-            else:
+            elif lowest < 1.0:
                 tau = hold + shares @ np.array(weights)
         self.support_scale = scale
         return self._limit(tau, tuple(reports), scale)
