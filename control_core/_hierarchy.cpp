@@ -33,7 +33,7 @@
 // than their arithmetic.
 // The Python interface is pybind11's (control_core/_binding.hpp): inputs arrive as Eigen references
 // (copied once when not C-contiguous float64), outputs are writable C-contiguous float64 arrays (yields:
-// False, True, or a (dim,) bool array); a wrong shape is a control_core.errors.ShapeError and a value out
+// False, True, or a (dim,) bool or float64 array of fractions in [0, 1]); a wrong shape is a control_core.errors.ShapeError and a value out
 // of range a ConfigError, both naming the argument, raised before anything is computed.
 // control_core.reference.Hierarchy is the same loop in numpy (DREAMER_KERNELS=numpy runs the
 // controller on it).
@@ -99,7 +99,9 @@ void self_motion_law(const P& phi, const D& phi_dot, const double* error, const 
 struct Level {
   int dim;
   double threshold;
-  bool yields[kMaxN];  // per row: its columns 0 and 1 take column 2's value (the hold without the external force)
+  // Per row, how much it yields, y in [0, 1]: its columns 0 and 1 take (1 - y) of their own value and y of column
+  // 2's (the hold without the external force); 1 is a yielding row, 0 a strict one.
+  double yields[kMaxN];
 };
 
 // The self-motion law's inputs (the error of its level, its gains and the period).
@@ -251,7 +253,13 @@ class LoopOf final : public Loop {
     rhs = -j_phi_.template middleRows<Dim>(row_, dim).lazyProduct(cols_);  // minus what the higher levels do
     rhs += biases_.template middleRows<Dim>(row_, dim);
     for (int i = 0; i < dim; ++i) {
-      if (level.yields[i]) rhs(i, 0) = rhs(i, 1) = rhs(i, 2);
+      const double y = level.yields[i];
+      if (y == 1.0) {
+        rhs(i, 0) = rhs(i, 1) = rhs(i, 2);
+      } else if (y > 0.0) {
+        rhs(i, 0) += y * (rhs(i, 2) - rhs(i, 0));
+        rhs(i, 1) += y * (rhs(i, 2) - rhs(i, 1));
+      }
       rhs(i, 0) += a_ref[i];
     }
     Small<Dim, 3, MaxDim, 3> force;
@@ -260,8 +268,13 @@ class LoopOf final : public Loop {
     if (shares_ > 0) {
       Small<Dim, Eigen::Dynamic, MaxDim, kMaxLevelCols> share_rhs;
       share_rhs = -j_phi_.template middleRows<Dim>(row_, dim).lazyProduct(level_cols_);
-      for (int i = 0; i < dim; ++i) {
-        if (level.yields[i]) share_rhs.row(i).setZero();
+      for (int i = 0; i < dim; ++i) {  // what a row cancels of the higher shares: 1 - y of it
+        const double y = level.yields[i];
+        if (y == 1.0) {
+          share_rhs.row(i).setZero();
+        } else if (y > 0.0) {
+          share_rhs.row(i) *= 1.0 - y;
+        }
         share_rhs(i, k) += a_ref[i];
       }
       Small<Dim, Eigen::Dynamic, MaxDim, kMaxLevelCols> share_force;
@@ -451,21 +464,34 @@ class Hierarchy {
   void forget() { loop_->forget(); }
 
  private:
-  // yields: False, True or a (dim,) bool array, into out (dim); else a ShapeError naming the level.
-  static void read_yields(const py::handle& obj, int dim, const control_core::Name& level, bool* out) {
+  // yields: False, True, a (dim,) bool array or a (dim,) float64 array of fractions in [0, 1], into out (dim);
+  // else a ShapeError (a ConfigError for a fraction out of range) naming the level.
+  static void read_yields(const py::handle& obj, int dim, const control_core::Name& level, double* out) {
     if (obj.ptr() == Py_True || obj.ptr() == Py_False) {
-      std::fill(out, out + dim, obj.ptr() == Py_True);
+      std::fill(out, out + dim, obj.ptr() == Py_True ? 1.0 : 0.0);
       return;
     }
     if (py::isinstance<py::array_t<bool>>(obj)) {
       const auto a = py::reinterpret_borrow<py::array_t<bool>>(obj);
       if (a.ndim() == 1 && a.shape(0) == dim && (a.flags() & py::array::c_style)) {
-        std::copy_n(a.data(), dim, out);
+        std::transform(a.data(), a.data() + dim, out, [](bool b) { return b ? 1.0 : 0.0; });
+        return;
+      }
+    } else if (py::isinstance<py::array_t<double>>(obj)) {
+      const auto a = py::reinterpret_borrow<py::array_t<double>>(obj);
+      if (a.ndim() == 1 && a.shape(0) == dim && (a.flags() & py::array::c_style)) {
+        for (int i = 0; i < dim; ++i) {
+          const double y = a.data()[i];
+          if (!(y >= 0.0 && y <= 1.0)) {
+            raise("ConfigError", level.text() + " yields[" + std::to_string(i) + "]", y, "a fraction in [0, 1]");
+          }
+          out[i] = y;
+        }
         return;
       }
     }
     raise("ShapeError", level.text() + " yields", py::repr(obj).cast<std::string>(),
-          "False, True or a (" + std::to_string(dim) + ",) bool array");
+          "False, True or a (" + std::to_string(dim) + ",) bool or float64 array");
   }
 
   int n_;

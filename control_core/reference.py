@@ -193,12 +193,17 @@ class Hierarchy:
             if not 1 <= dim <= n or row + dim > self._rows:
                 raise ConfigError(f"levels[{k}] dim", dim, f"1..{n} rows at row {row} of the {self._rows} stacked rows")
             if isinstance(yields, bool):
-                mask = np.full(dim, yields)
-            elif isinstance(yields, np.ndarray) and yields.dtype == bool and yields.shape == (dim,):
-                mask = yields
+                fractions = np.full(dim, float(yields))
+            elif isinstance(yields, np.ndarray) and yields.dtype in (bool, np.float64) and yields.shape == (dim,):
+                fractions = yields.astype(float)
+                for i, y in enumerate(fractions):
+                    if not 0.0 <= y <= 1.0:
+                        raise ConfigError(f"levels[{k}] yields[{i}]", float(y), "a fraction in [0, 1]")
             else:
-                raise ShapeError(f"levels[{k}] yields", repr(yields), f"False, True or a ({dim},) bool array")
-            checked.append((dim, float(threshold), mask))
+                raise ShapeError(
+                    f"levels[{k}] yields", repr(yields), f"False, True or a ({dim},) bool or float64 array"
+                )
+            checked.append((dim, float(threshold), fractions))
             row += dim
         if row != self._rows:
             raise ConfigError("levels", f"{row} rows", f"the {self._rows} stacked rows")
@@ -229,7 +234,7 @@ class Hierarchy:
         total = np.zeros((n, 3))
         null = None
         ranks, row, self.metrics = [], 0, []
-        for k, (dim, threshold, mask) in enumerate(checked):
+        for k, (dim, threshold, fractions) in enumerate(checked):
             rows = slice(row, row + dim)
             j_prec = j[rows] if null is None else j[rows] @ null
             phi_jt = phi @ j_prec.T
@@ -253,13 +258,17 @@ class Hierarchy:
             if projectors is not None:
                 projectors[k][:] = proj
             rhs = self._biases[rows] - j_phi[rows] @ total
-            rhs[mask, 0] = rhs[mask, 2]
-            rhs[mask, 1] = rhs[mask, 2]
+            whole, part = fractions == 1.0, (fractions > 0.0) & (fractions < 1.0)
+            rhs[whole, 0] = rhs[whole, 2]
+            rhs[whole, 1] = rhs[whole, 2]
+            y = fractions[part, None]
+            rhs[part, :2] += y * (rhs[part, 2:] - rhs[part, :2])
             rhs[:, 0] += a[rows]
             total += j_prec.T @ (lam @ rhs)
             if shares is not None:  # a strict row cancels what the higher levels' references do to it
                 level_rhs = -j_phi[rows] @ level_total
-                level_rhs[mask] = 0.0
+                level_rhs[whole] = 0.0
+                level_rhs[part] *= 1.0 - y
                 level_rhs[:, k] += a[rows]
                 level_total += j_prec.T @ (lam @ level_rhs)
             if k < len(checked) - 1:

@@ -157,6 +157,42 @@ def test_a_yielding_level_takes_the_external_free_column():
 
 
 @BOTH
+def test_a_row_yielding_a_fraction_blends_the_strict_and_the_yielding_solve(kind):
+    """yields as fractions y in [0, 1]: the torque columns are affine in one row's y, so y = 0.3 gives 0.7 of the
+    strict solve and 0.3 of the yielding one; the shares still sum to the law beyond the hold; y = 0 and 1 are
+    the bool rows exactly; a fraction outside [0, 1] is refused naming the row."""
+    rng = np.random.default_rng(11)
+    dims = [2, 3, 7]
+    stack = random_stack(rng, dims)
+    stack.columns[:, 1] = stack.columns[:, 0]  # the law and the hold share their bias (the controller's columns)
+    refs = [rng.normal(size=d) for d in dims]
+
+    def solve(y):
+        levels = [(d, 0.0, a, y if k == 1 else False) for k, (d, a) in enumerate(zip(dims, refs, strict=True))]
+        h = kind(N, RANK_RTOL, PHI_ENTER)
+        h.start(*stack, np.empty(sum(dims)))
+        cols, shares = np.empty((N, 3)), np.empty((N, len(dims)))
+        h.solve([(d, t, yl) for d, t, _, yl in levels], np.concatenate(refs), cols, None, None, shares)
+        return cols, shares
+
+    strict, yielding = (np.array([True, False, False]), np.array([True, False, True]))
+    cols_0, _ = solve(strict)
+    cols_1, _ = solve(yielding)
+    assert np.array_equal(solve(strict.astype(float))[0], cols_0)
+    assert np.array_equal(solve(yielding.astype(float))[0], cols_1)
+    cols_y, shares_y = solve(np.array([1.0, 0.0, 0.3]))
+    scale = np.abs(cols_0).max()
+    np.testing.assert_allclose(cols_y, 0.7 * cols_0 + 0.3 * cols_1, atol=1e-9 * scale)
+    np.testing.assert_allclose(shares_y.sum(axis=1), cols_y[:, 0] - cols_y[:, 1], atol=1e-9 * scale)
+    h = kind(N, RANK_RTOL, PHI_ENTER)
+    h.start(*stack, np.empty(sum(dims)))
+    for bad in (1.5, -0.1, np.nan):
+        levels = [(2, 0.0, False), (3, 0.0, np.array([0.0, bad, 0.0])), (7, 0.0, False)]
+        with pytest.raises(ConfigError, match=r"levels\[1\] yields\[1\] = .*: expected a fraction in \[0, 1\]"):
+            h.solve(levels, np.zeros(12), np.empty((N, 3)), None, None)
+
+
+@BOTH
 def test_a_non_finite_level_gives_nan_not_a_crash(kind):
     rng = np.random.default_rng(3)
     stack = random_stack(rng, [2, 3])
