@@ -418,7 +418,9 @@ class ControlCore:
     def _update_base(self, intent: Intent, active: bool) -> None:
         """The base level's goals: the lead's velocity goal, parking, and the hold where the law takes it over."""
         vx, vy, _ = self.dyn.base_velocity().tolist()
-        self.base.goal_velocity, pulled = self.lead.update(self.hand_force.force, (vx, vy), self.base.gains.kv)
+        force = self.hand_force.force
+        self.base.goal_velocity, pulled = self.lead.update(force, (vx, vy), self.base.gains.kv)
+        self.base.relax_heading(self.lead.heading_yield(force))
         engaged = active and intent.base_enabled
         # The hand error of the previous tick: evaluating the task again here would repeat work the
         # controller does anyway.

@@ -62,7 +62,8 @@ class Task(ABC):
     yields: False (the strict hierarchy) makes the level cancel whatever the
     higher levels' torques do to its coordinate; True makes it an impedance that
     adds its own force and lets the higher levels move it; a (dim,) bool array
-    says it per coordinate.
+    says it per coordinate, and a (dim,) float array of fractions in [0, 1]
+    lets that fraction through (cancels the rest).
     """
 
     name: str
@@ -253,20 +254,28 @@ class BaseTask(Task):
     would not follow the hand. The heading has `heading_gains` and is strict:
     it holds its goal (the short way round) against the pull's moment, which
     would otherwise turn the robot (by tens of degrees over slope-guide, the arm
-    pulled off the base's centre line).
+    pulled off the base's centre line). A pull far above a lead's lets a
+    fraction through (relax_heading, control_core.modifiers.lead).
     """
 
     name, dim = "base", 3
     singular_threshold = 1e-4
-    yields = np.array([True, True, False])
 
     def __init__(self, goal: np.ndarray, gains: Gains, heading_gains: Gains | None = None) -> None:
         super().__init__(goal, gains)
         self.heading_gains = Gains(0.0, 0.0) if heading_gains is None else heading_gains
+        self.yields = np.array([1.0, 1.0, 0.0])  # per row, the fraction it yields (the hierarchy kernel's)
+        self._holds_heading = True
 
     def hold_heading(self, hold: bool) -> None:
         """Make the heading strict (held against what turns the base) or let it yield like the translation."""
-        self.yields = np.array([True, True, not hold])
+        self._holds_heading = hold
+        self.yields[2] = 0.0 if hold else 1.0
+
+    def relax_heading(self, fraction: float) -> None:
+        """While the heading is held: let `fraction` (0..1) of what turns the base through (0: strict)."""
+        if self._holds_heading:
+            self.yields[2] = fraction
 
     def reference(self, state: TaskState, xdot: np.ndarray) -> np.ndarray:
         """Desired acceleration (3,): the translation's PD on `gains` (m/s^2), the heading's on `heading_gains`

@@ -84,6 +84,12 @@ class LeadSettings:
     damping: float
     max_accel: float
     max_speed: float
+    heading_yield_force: Pair
+
+    def __post_init__(self) -> None:
+        low, high = self.heading_yield_force
+        if not low < high:
+            raise ConfigError("[lead] heading_yield_force", [low, high], "[low, high] with low < high")
 
 
 @dataclass(frozen=True)

@@ -133,3 +133,12 @@ def test_a_small_push_on_the_standing_robot_is_ridden_out():
     assert r.failed == [] and not r.tipped and r.end_speed_mps < 0.02
     assert r.travel_m > 1e-3, "the push moved the base (compliantly)"
     assert r.least_load_n > 50 and math.isnan(r.hand_end_cm)
+
+
+@pytest.mark.slow  # a closed-loop case
+def test_a_hard_pull_across_the_body_turns_the_robot_and_it_comes_to_rest_upright():
+    """60 N pulling the hand (ahead of the base, on its right) to the left: the heading lets the pull turn the
+    robot instead of the wheels and the arm taking its moment (control_core.modifiers.lead)."""
+    r = run_case(Case("pull", "flat", force_n=60.0, direction_deg=90.0))
+    print(f"COM max {r.com_max_mm:.1f} mm, heading turn {r.heading_max_deg:.1f} deg, end speed {r.end_speed_mps} m/s")
+    assert not r.tipped and r.end_speed_mps < 0.02 and r.failed == []

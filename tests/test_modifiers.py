@@ -82,6 +82,16 @@ def test_the_lead_asks_at_most_its_acceleration_of_the_base_and_at_most_its_spee
     assert np.hypot(goal[0], goal[1]) == pytest.approx(T.lead.max_speed)
 
 
+def test_a_strong_pull_lets_the_heading_yield_in_proportion_and_a_lead_pull_does_not():
+    lead = LeadAdmittance(T.lead)
+    low, high = T.lead.heading_yield_force
+    along = np.array([0.6, 0.8, 0.0])  # a horizontal direction
+    assert lead.heading_yield(0.99 * low * along + [0.0, 0.0, 500.0]) == 0.0  # a vertical push does not count
+    assert lead.heading_yield(0.5 * (low + high) * along) == pytest.approx(0.5)
+    assert lead.heading_yield(0.75 * low * along + 0.25 * high * along) == pytest.approx(0.25)
+    assert lead.heading_yield(1.01 * high * along) == 1.0
+
+
 # -- arm shaping -----------------------------------------------------------------
 def test_the_arm_is_shaped_once_its_posture_is_near_the_nominal_after_the_goal_reached_it():
     shaping = ArmShaping(T.shaping, DT)

@@ -44,6 +44,7 @@ def test_an_override_sets_values_by_section_and_key(tmp_path):
         ("[parking]\nkp = true\n", "[parking] kp", "a number"),
         ("[tilt]\ncutoff_hz = 5.0\n", "[tilt] cutoff_hz", "a pair"),
         ("[tilt]\ncutoff_hz = [30.0, 2.0]\n", "[tilt] cutoff_hz", "low < high"),
+        ("[lead]\nheading_yield_force = [50.0, 50.0]\n", "[lead] heading_yield_force", "low < high"),
         ("[parking]\nspeed = 0.08\n", "[parking] speed", "at most unpark_speed"),
         ("[parking]\nkpp = 1.0\n", "[parking] key", "one of speed, unpark_speed"),
         ("[parkin]\nkp = 1.0\n", "section", "one of torque, goals"),

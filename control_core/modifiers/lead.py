@@ -11,6 +11,17 @@ along. A base that accelerates at a shifts the centre of pressure by a h / g (h:
 Unbounded, a 60 N push asks for 1.2 m/s, and when it ends the damping (2/s) stops the base at 2.4 m/s^2. A
 pull above LeadSettings.force also counts as leading: it releases a parked base
 (control_core.modifiers.parking).
+
+A strong pull turns the base: the base level holds its heading (control_core.modes) against a lead's pull, but a
+pull well above any lead's pulls the hand across the body, and a heading held against that makes the wheels
+take its moment and the arm its twist. A 60 N pull sideways on the hand then flings the arm about and tips
+the robot; let through, it turns the robot by tens of degrees and the robot comes to rest upright. So the
+heading yields a fraction of what turns it (control_core.tasks.BaseTask.relax_heading): none up to
+heading_yield_force[0] of horizontal pull, all of it from heading_yield_force[1], linearly between, so the
+torque does not jump as the pull grows. A lead pulls that hard too where the base lags its hand (the grid's
+leads peak at 42-118 N, starting, stopping and at the ramp's foot), and its heading then gives way as well:
+over the envelope's leads that unloads the wheels less on slope8 and more on slope12 at 0.6 m/s
+(docs/design.md).
 """
 
 from __future__ import annotations
@@ -44,3 +55,10 @@ class LeadAdmittance:
         if speed > s.max_speed:  # an estimate that runs away (wheels off the ground) does not take the goal along
             gx, gy = gx * (s.max_speed / speed), gy * (s.max_speed / speed)
         return np.array([gx, gy, 0.0]), math.hypot(fx, fy) > s.force
+
+    def heading_yield(self, force: np.ndarray) -> float:
+        """The fraction (0: held, 1: free) of what turns the base that its heading lets through, for the pull force
+        (3,) N."""
+        low, high = self.settings.heading_yield_force
+        fx, fy, _ = force.tolist()
+        return min(1.0, max(0.0, (math.hypot(fx, fy) - low) / (high - low)))
