@@ -6,8 +6,8 @@ task is a class in control_core.tasks and a role in these rows; ControlCore maps
 
 Guide mode (the operator holds the hand and leads the robot by it): COM > hand > base > posture. An
 operator's pull on the hand turns the base unless its heading ranks above the posture (below it, the pull's
-moment turns the base by tens of degrees) and is strict, so the base level holds its heading; a pull far
-above a lead's relaxes it (control_core.modifiers.lead). The COM runs
+moment turns the base by tens of degrees) and is strict, so the base level holds its heading; a hard pull
+relaxes it (control_core.modifiers.lead). The COM runs
 stiffer and less damped (guide_com_gains): its error to a velocity it cannot see (the base tilting over a
 change of slope) is kv v / kp, and the support guard holds its corrections back at the ramp's edges.
 

@@ -254,8 +254,8 @@ class BaseTask(Task):
     would not follow the hand. The heading has `heading_gains` and is strict:
     it holds its goal (the short way round) against the pull's moment, which
     would otherwise turn the robot (by tens of degrees over slope-guide, the arm
-    pulled off the base's centre line). A pull far above a lead's lets a
-    fraction through (relax_heading, control_core.modifiers.lead).
+    pulled off the base's centre line). A hard pull lets a fraction through
+    (relax_heading, control_core.modifiers.lead).
     """
 
     name, dim = "base", 3

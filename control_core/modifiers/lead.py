@@ -12,10 +12,10 @@ Unbounded, a 60 N push asks for 1.2 m/s, and when it ends the damping (2/s) stop
 pull above LeadSettings.force also counts as leading: it releases a parked base
 (control_core.modifiers.parking).
 
-A strong pull turns the base: the base level holds its heading (control_core.modes) against a lead's pull, but a
-pull well above any lead's pulls the hand across the body, and a heading held against that makes the wheels
-take its moment and the arm its twist. A 60 N pull sideways on the hand then flings the arm about and tips
-the robot; let through, it turns the robot by tens of degrees and the robot comes to rest upright. So the
+A hard pull turns the base: the base level holds its heading (control_core.modes) against the pull's moment (the
+hand is ahead of the base and to its right), but held against a hard pull across the body the wheels take
+that moment and the arm its twist. A 60 N pull sideways on the hand then flings the arm onto its stops and
+tips the robot; let through, it turns the robot and the robot comes to rest upright. So the
 heading yields a fraction of what turns it (control_core.tasks.BaseTask.relax_heading): none up to
 heading_yield_force[0] of horizontal pull, all of it from heading_yield_force[1], linearly between, so the
 torque does not jump as the pull grows. A lead pulls that hard too where the base lags its hand (the grid's
