@@ -33,8 +33,9 @@
 // than their arithmetic.
 // The Python interface is pybind11's (control_core/_binding.hpp): inputs arrive as Eigen references
 // (copied once when not C-contiguous float64), outputs are writable C-contiguous float64 arrays (yields:
-// False, True, or a (dim,) bool or float64 array of fractions in [0, 1]); a wrong shape is a control_core.errors.ShapeError and a value out
-// of range a ConfigError, both naming the argument, raised before anything is computed.
+// False, True, or a (dim,) bool or float64 array of fractions in [0, 1]); a wrong shape is a
+// control_core.errors.ShapeError and a value out of range a ConfigError, both naming the argument, raised
+// before anything is computed.
 // control_core.reference.Hierarchy is the same loop in numpy (DREAMER_KERNELS=numpy runs the
 // controller on it).
 //
