@@ -24,6 +24,14 @@ DEFAULTS = Path(__file__).with_name("controller.toml")
 Pair = tuple[float, float]
 
 
+def _ascending(section: str, settings: object, *names: str) -> None:
+    """A ConfigError unless each named pair of `settings` is [low, high] with low < high (a band or a fade)."""
+    for name in names:
+        low, high = getattr(settings, name)
+        if not low < high:
+            raise ConfigError(f"[{section}] {name}", [low, high], "[low, high] with low < high")
+
+
 @dataclass(frozen=True)
 class TorqueSettings:
     """[torque]: control_core.torque_pipeline."""
@@ -87,9 +95,7 @@ class LeadSettings:
     heading_yield_force: Pair
 
     def __post_init__(self) -> None:
-        low, high = self.heading_yield_force
-        if not low < high:
-            raise ConfigError("[lead] heading_yield_force", [low, high], "[low, high] with low < high")
+        _ascending("lead", self, "heading_yield_force")
 
 
 @dataclass(frozen=True)
@@ -119,9 +125,7 @@ class TiltSettings:
     load_n: Pair
 
     def __post_init__(self) -> None:
-        for name, (low, high) in (("cutoff_hz", self.cutoff_hz), ("load_n", self.load_n)):
-            if not low < high:
-                raise ConfigError(f"[tilt] {name}", [low, high], "[low, high] with low < high")
+        _ascending("tilt", self, "cutoff_hz", "load_n")
 
 
 @dataclass(frozen=True)
