@@ -22,8 +22,6 @@ from control_core.tuning import Tuning
 from workstation.errors import WorkstationError
 from workstation.robot_process import RobotOptions, RobotProcess
 
-log = logging.getLogger(__name__)
-
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
@@ -57,6 +55,10 @@ def serve(options: ServeOptions, ready: threading.Event | None = None, stop: thr
 
     from workstation.ui import OperatorUI
 
+    # The UI's events (a controlling browser gone, a drag ended for want of pongs) go to the console beside
+    # the robot process's; viser's and the websocket libraries' INFO stay out.
+    logging.basicConfig(level=logging.WARNING, format="ui: %(message)s")
+    logging.getLogger("workstation").setLevel(logging.INFO)
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -87,5 +89,4 @@ def serve(options: ServeOptions, ready: threading.Event | None = None, stop: thr
         robot.close()  # drives disabled, link closed
         if server is not None:
             server.stop()
-        log.info("stopped in %.2f s", time.monotonic() - started)
         print(f"workstation: stopped (drives disabled, link closed) in {time.monotonic() - started:.2f} s", flush=True)
