@@ -153,11 +153,7 @@ def test_closing_the_controlling_browser_mid_drag_ends_the_pull(server, controll
     server.wait(lambda s: np.isnan(s.grip_point).all(), 2, "the pull ended")
     # The UI ended it: by the disconnect or, where that comes late, by the pings going unanswered (it logs
     # which, after the release). Without either, its keepalive would hold the grip.
-    ended = ("left: grip released", "stopped answering during a drag: grip released")
-    deadline = time.monotonic() + 2.0
-    while not any(e in line for e in ended for line in server.lines) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert any(e in line for e in ended for line in server.lines), server.lines[-5:]
+    server.wait_for_line("left: grip released", "stopped answering during a drag: grip released", timeout_s=2.0)
     time.sleep(2.0)
     s = server.read()
     assert s.stage == ACTIVE and s.enable.all() and tilt_deg(s) < 5.0, "still balancing"

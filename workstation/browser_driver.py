@@ -274,6 +274,18 @@ class Served:
         state = f"stage {s.stage}, upper {s.upper_body_enabled}, base {s.base_enabled}, estop {s.estop}"
         raise AssertionError(f"timed out after {timeout_s} s waiting for {what}: {state}; log: {self.lines[-3:]}")
 
+    def wait_for_line(self, *texts: str, timeout_s: float = 5.0) -> str:
+        """The first output line holding any of texts, waiting up to timeout_s for one (an AssertionError
+        after that)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            found = next((line for line in list(self.lines) if any(text in line for text in texts)), None)
+            if found is not None:
+                return found
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no output line with any of {texts} in {timeout_s} s; log: {self.lines[-5:]}")
+            time.sleep(0.05)
+
     def stop(self, sig: int = signal.SIGINT) -> tuple[int, float]:
         """Signal the server; (exit code, seconds it took to exit)."""
         self.status.close()
