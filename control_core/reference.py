@@ -196,9 +196,10 @@ class Hierarchy:
                 fractions = np.full(dim, float(yields))
             elif isinstance(yields, np.ndarray) and yields.dtype in (bool, np.float64) and yields.shape == (dim,):
                 fractions = yields.astype(float)
-                for i, y in enumerate(fractions):
-                    if not 0.0 <= y <= 1.0:
-                        raise ConfigError(f"levels[{k}] yields[{i}]", float(y), "a fraction in [0, 1]")
+                outside = ~((fractions >= 0.0) & (fractions <= 1.0))  # NaN too
+                if outside.any():
+                    i = int(outside.argmax())
+                    raise ConfigError(f"levels[{k}] yields[{i}]", float(fractions[i]), "a fraction in [0, 1]")
             else:
                 raise ShapeError(
                     f"levels[{k}] yields", repr(yields), f"False, True or a ({dim},) bool or float64 array"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 import warnings
@@ -137,6 +138,11 @@ def _simulate(args: argparse.Namespace) -> int:
 
 def _serve(args: argparse.Namespace) -> int:
     from workstation.serve import ServeOptions, serve
+
+    # The UI's events (a controlling browser gone, a drag ended for want of pongs) go to the console beside
+    # the robot process's; viser's and the websocket libraries' INFO stay out.
+    logging.basicConfig(level=logging.WARNING, format="ui: %(message)s")
+    logging.getLogger("workstation").setLevel(logging.INFO)
 
     options = ServeOptions(
         host=args.host,

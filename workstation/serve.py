@@ -7,7 +7,6 @@ link and ends both processes within about two seconds.
 
 from __future__ import annotations
 
-import logging
 import signal
 import sys
 import threading
@@ -55,10 +54,6 @@ def serve(options: ServeOptions, ready: threading.Event | None = None, stop: thr
 
     from workstation.ui import OperatorUI
 
-    # The UI's events (a controlling browser gone, a drag ended for want of pongs) go to the console beside
-    # the robot process's; viser's and the websocket libraries' INFO stay out.
-    logging.basicConfig(level=logging.WARNING, format="ui: %(message)s")
-    logging.getLogger("workstation").setLevel(logging.INFO)
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
